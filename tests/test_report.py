@@ -1,0 +1,80 @@
+"""Reports: the figures are written, are not blank, and the Markdown names the metrics and
+links the figures. Data: a real truth log from sim_vehicle (open-loop hover, motor 2 fails)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mission.metrics import ModeSwitch, compute_metrics, load_events, load_truth
+from mission.report import format_summary, format_table, write_report
+from mission.scenario import scenario_from_dict
+from sim_vehicle.truth_log import TruthLog, events_path
+from sim_vehicle.vehicle import Vehicle
+from t3link.airframe import load_airframe
+
+
+def png_is_not_blank(path) -> bool:
+    """Decoded pixels vary: more than a few distinct colours and real spread."""
+    import matplotlib.image as mpimg
+    img = mpimg.imread(path)
+    rgb = img[..., :3].reshape(-1, 3)
+    return rgb.std() > 0.02 and len(np.unique((rgb[::97] * 255).astype(int), axis=0)) > 20
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    af = load_airframe("inverted")
+    v = Vehicle(af, seed=5, position=(0, 0, -1.5), airborne=True)
+    log = TruthLog(d / "truth.csv", rate=250)
+    hover = np.full(4, af.hover_thrust / af.F_max)
+    for k in range(int(2.5 * af.imu.rate_hz)):
+        if k == int(1.5 * af.imu.rate_hz):
+            v.inject_failure(2)
+        cmd = hover.copy()
+        if v.t > 1.52:
+            cmd[1] = 0.0  # a detector would have cut motor 2's command
+        v.set_command(cmd, [0.0, 0.0])
+        v.step_sample()
+        log.update(v)
+    log.close()
+    sc = scenario_from_dict({"name": "synthetic", "airframe": "inverted", "duration": 2.5,
+                             "description": "open-loop hover, motor 2 fails",
+                             "initial": {"position": [0, 0, -1.5], "airborne": True},
+                             "failures": [{"motor": 2, "time": 1.5}]})
+    return d, sc, load_truth(d / "truth.csv"), load_events(events_path(d / "truth.csv"))
+
+
+def test_report_files(flown):
+    d, sc, truth, events = flown
+    sw = [ModeSwitch(1.52, 1, (2,))]
+    m = compute_metrics(truth, sc.trajectory, events, sw)
+    md = write_report(d, sc, truth, m, events, sw, files=["truth.csv"])
+    text = md.read_text()
+    for needle in ("survived", "detection latency", "peak deviation", "altitude loss",
+                   "recovery time", "yaw hold", "false alarms", "flight.png", "transition.png",
+                   "motor 2"):
+        assert needle in text, needle
+    assert "LOST" in text  # the open-loop vehicle crashes
+    for name in ("flight.png", "transition.png"):
+        p = d / name
+        assert p.stat().st_size > 20_000
+        assert png_is_not_blank(p)
+
+
+def test_blank_detector_is_honest(tmp_path):
+    import matplotlib.image as mpimg
+    blank = np.ones((50, 50, 3), dtype=np.float32)
+    mpimg.imsave(tmp_path / "b.png", blank)
+    assert not png_is_not_blank(tmp_path / "b.png")
+
+
+def test_summary_and_table(flown):
+    _, sc, truth, events = flown
+    m = compute_metrics(truth, sc.trajectory, events, [ModeSwitch(1.53, 1, (2,))])
+    s = format_summary(m, "synthetic")
+    assert "30 ms" in s and "no" in s.splitlines()[1]  # latency 1.53 − 1.50 s; not survived
+    tab = format_table([{"label": "a", "metrics": m}, {"label": "b", "metrics": m}])
+    assert len(tab.splitlines()) == 4
+    md = format_table([{"label": "a", "metrics": m}], markdown=True)
+    assert md.startswith("| run |") and md.count("\n") == 2
