@@ -33,7 +33,7 @@ from numba import njit
 from t3link.airframe import G, Airframe
 
 __all__ = [
-    "NX", "params_from_airframe", "derivative", "rk4_step", "rest_state",
+    "NX", "params_from_airframe", "derivative", "rk4_step", "rk4_steps", "rest_state",
     "body_frames", "mass_matrix", "energy", "momentum", "cog_in_tp",
     "quat_to_euler", "euler_to_quat", "quat_to_rot",
 ]
@@ -143,8 +143,13 @@ def _joint_torque(a, ad, lim, k, c, visc, coul):
 
 
 @njit(cache=True)
-def derivative(x, F, tau, p):
-    """State derivative ẋ = f(x, F, τ; params). Units as the module docstring."""
+def _derivative_matrix_form(x, F, tau, p):
+    """ẋ from the Jacobian (matrix) form of the module docstring, world frame.
+
+    The straightforward transcription of Kane's equations, kept as the
+    reference the fast scalar form (:func:`derivative`) is tested and
+    benchmarked against; it allocates ~100 small arrays per call (~12 µs).
+    """
     R_T, R_C, R_F, r_c, r_f, ex_T, ey_C, Jw_T, Jw_C, Jw_F, Jv_T, Jv_C, Jv_F = _frames(x, p)
     M, I_T, I_C, I_F = _mass_matrix(p, R_T, R_C, R_F, Jw_T, Jw_C, Jw_F, Jv_T, Jv_C, Jv_F)
     wb = x[10:13]
@@ -188,15 +193,225 @@ def derivative(x, F, tau, p):
     return dx
 
 
+# --------------------------------------------------------------------------
+# Fast scalar form. Same equations, but every vector is a 3-tuple in the TP
+# frame (tuples live on the stack in numba: no allocation), and the linear
+# rows/columns use the world acceleration expressed in the TP frame,
+# ã = R_WTᵀ v̇. That is the orthogonal change of variables T = diag(R_WT, 1…),
+# M' = Tᵀ M T, so R_WT drops out of the mass matrix and only enters through
+# gravity and v̇ = R_WT ã. The 8×8 system is SPD and solved by an in-place
+# Cholesky in a caller-owned scratch buffer.
+# --------------------------------------------------------------------------
+
+@njit(cache=True, inline="always")
+def _cr(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True, inline="always")
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True, inline="always")
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(cache=True, inline="always")
+def _sc(s, a):
+    return (s * a[0], s * a[1], s * a[2])
+
+
+@njit(cache=True, inline="always")
+def _rot_diag(R, J0, J1, J2):
+    """R diag(J) Rᵀ for R a row-major 9-tuple; returns the 6 entries xx yy zz xy xz yz."""
+    return (J0 * R[0] * R[0] + J1 * R[1] * R[1] + J2 * R[2] * R[2],
+            J0 * R[3] * R[3] + J1 * R[4] * R[4] + J2 * R[5] * R[5],
+            J0 * R[6] * R[6] + J1 * R[7] * R[7] + J2 * R[8] * R[8],
+            J0 * R[0] * R[3] + J1 * R[1] * R[4] + J2 * R[2] * R[5],
+            J0 * R[0] * R[6] + J1 * R[1] * R[7] + J2 * R[2] * R[8],
+            J0 * R[3] * R[6] + J1 * R[4] * R[7] + J2 * R[5] * R[8])
+
+
+@njit(cache=True, inline="always")
+def _sym_mul(I, a):
+    """Symmetric 3×3 (6-tuple xx yy zz xy xz yz) times a vector."""
+    return (I[0] * a[0] + I[3] * a[1] + I[4] * a[2],
+            I[3] * a[0] + I[1] * a[1] + I[5] * a[2],
+            I[4] * a[0] + I[5] * a[1] + I[2] * a[2])
+
+
+@njit(cache=True)
+def _derivative_into(x, F, tau, p, out, W):
+    """ẋ into ``out`` (17); ``W`` is a (9, 8) scratch buffer. No allocation."""
+    mT, mC, mF = p[P_MT], p[P_MC], p[P_MF]
+    dT, rF, l, bk, g = p[P_DT], p[P_RF], p[P_L], p[P_BK], p[P_G]
+    q0, q1, q2, q3 = x[3], x[4], x[5], x[6]
+    w = (x[10], x[11], x[12])
+    ar, ap, ard, apd = x[13], x[14], x[15], x[16]
+    # world-from-TP rotation entries that are needed (gravity: third row; v̇ = R ã: all)
+    R00 = 1.0 - 2.0 * (q2 * q2 + q3 * q3); R01 = 2.0 * (q1 * q2 - q0 * q3); R02 = 2.0 * (q1 * q3 + q0 * q2)
+    R10 = 2.0 * (q1 * q2 + q0 * q3); R11 = 1.0 - 2.0 * (q1 * q1 + q3 * q3); R12 = 2.0 * (q2 * q3 - q0 * q1)
+    R20 = 2.0 * (q1 * q3 - q0 * q2); R21 = 2.0 * (q2 * q3 + q0 * q1); R22 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
+    gT = (g * R20, g * R21, g * R22)  # gravity in the TP frame
+    # joint geometry in the TP frame: R_TC = R_x(-α_r), R_TF = R_x(-α_r) R_y(-α_p)
+    c, s = np.cos(ar), np.sin(ar)
+    cp, sp = np.cos(ap), np.sin(ap)
+    RC = (1.0, 0.0, 0.0, 0.0, c, s, 0.0, -s, c)
+    RF = (cp, 0.0, -sp, s * sp, c, s * cp, c * sp, -s, c * cp)
+    e1 = (1.0, 0.0, 0.0)  # TP roll axis = α_r joint axis
+    ey = (0.0, c, -s)  # CM pitch axis = α_p joint axis
+    rc = (0.0, 0.0, dT)  # TP CoG -> O_c
+    rf = (-sp * rF, s * cp * rF, c * cp * rF)  # O_c -> FP CoG
+    rFF = _add(rc, rf)  # TP CoG -> FP CoG
+    IT = (p[P_JT], p[P_JT + 1], p[P_JT + 2], 0.0, 0.0, 0.0)
+    IC = _rot_diag(RC, p[P_JC], p[P_JC + 1], p[P_JC + 2])
+    IF = _rot_diag(RF, p[P_JF], p[P_JF + 1], p[P_JF + 2])
+    # body angular velocities and the accelerations at ν̇ = 0
+    wC = _add(w, _sc(-ard, e1))
+    wF = _add(wC, _sc(-apd, ey))
+    wdC0 = _cr(w, _sc(-ard, e1))
+    wdF0 = _add(wdC0, _cr(wC, _sc(-apd, ey)))
+    ac0 = _cr(w, _cr(w, rc))
+    aF0 = _add(_add(ac0, _cr(wdF0, rf)), _cr(wF, _cr(wF, rf)))
+    # applied minus inertial forces and torques per body (TP frame)
+    ftot = F[0] + F[1] + F[2] + F[3]
+    fT = (mT * gT[0], mT * gT[1], mT * gT[2] - ftot)
+    fC = _sc(mC, (gT[0] - ac0[0], gT[1] - ac0[1], gT[2] - ac0[2]))
+    fF = _sc(mF, (gT[0] - aF0[0], gT[1] - aF0[1], gT[2] - aF0[2]))
+    hT = _cr(w, _sym_mul(IT, w))
+    tT = (l * (F[1] - F[3]) - hT[0], l * (F[0] - F[2]) - hT[1], bk * (F[0] - F[1] + F[2] - F[3]) - hT[2])
+    iC = _sym_mul(IC, wdC0); hC = _cr(wC, _sym_mul(IC, wC))
+    tC = (-iC[0] - hC[0], -iC[1] - hC[1], -iC[2] - hC[2])
+    iF = _sym_mul(IF, wdF0); hF = _cr(wF, _sym_mul(IF, wF))
+    tF = (-iF[0] - hF[0], -iF[1] - hF[1], -iF[2] - hF[2])
+    tr, tp = tau[0], tau[1]
+    if p[P_JOINT_EFFECTS] > 0.5:
+        tr += _joint_torque(ar, ard, p[P_LIM], p[P_KLIM], p[P_CLIM], p[P_VISC], p[P_COUL])
+        tp += _joint_torque(ap, apd, p[P_LIM], p[P_KLIM], p[P_CLIM], p[P_VISC], p[P_COUL])
+    # joint-velocity columns of the FP CoG velocity
+    jr = _cr(rf, e1)
+    jp = _cr(rf, ey)
+    tCF = _add(tC, tF)
+    Qw = _add(_add(_add(_cr(rc, fC), _cr(rFF, fF)), tT), tCF)
+    # generalised force (row 8 of W)
+    W[8, 0] = fT[0] + fC[0] + fF[0]; W[8, 1] = fT[1] + fC[1] + fF[1]; W[8, 2] = fT[2] + fC[2] + fF[2]
+    W[8, 3] = Qw[0]; W[8, 4] = Qw[1]; W[8, 5] = Qw[2]
+    W[8, 6] = _dot(jr, fF) - _dot(e1, tCF) + tr
+    W[8, 7] = _dot(jp, fF) - _dot(ey, tF) + tp
+    # mass matrix M' (lower triangle is all Cholesky reads)
+    Mt = mT + mC + mF
+    S = _add(_sc(mC, rc), _sc(mF, rFF))  # first moment of mass about the TP CoG
+    for i in range(3):
+        for j in range(3):
+            W[i, j] = Mt if i == j else 0.0
+    # vω block = -[S]×, stored as rows ω, columns v: ([S]×)ᵀ = -[S]× ... M'_ωv = [S]×
+    W[3, 0] = 0.0; W[3, 1] = -S[2]; W[3, 2] = S[1]
+    W[4, 0] = S[2]; W[4, 1] = 0.0; W[4, 2] = -S[0]
+    W[5, 0] = -S[1]; W[5, 1] = S[0]; W[5, 2] = 0.0
+    # ωω block: Σ m (|r|² 1 − r rᵀ) + I_T + I_C + I_F
+    r2c = _dot(rc, rc); r2f = _dot(rFF, rFF)
+    W[3, 3] = mC * (r2c - rc[0] * rc[0]) + mF * (r2f - rFF[0] * rFF[0]) + IT[0] + IC[0] + IF[0]
+    W[4, 4] = mC * (r2c - rc[1] * rc[1]) + mF * (r2f - rFF[1] * rFF[1]) + IT[1] + IC[1] + IF[1]
+    W[5, 5] = mC * (r2c - rc[2] * rc[2]) + mF * (r2f - rFF[2] * rFF[2]) + IT[2] + IC[2] + IF[2]
+    W[4, 3] = -mC * rc[0] * rc[1] - mF * rFF[0] * rFF[1] + IC[3] + IF[3]
+    W[5, 3] = -mC * rc[0] * rc[2] - mF * rFF[0] * rFF[2] + IC[4] + IF[4]
+    W[5, 4] = -mC * rc[1] * rc[2] - mF * rFF[1] * rFF[2] + IC[5] + IF[5]
+    # α̇_r column: v rows mF jr; ω rows mF rFF × jr − (I_C + I_F) e1; itself mF|jr|² + e1ᵀ(I_C+I_F)e1
+    ICF = (IC[0] + IF[0], IC[1] + IF[1], IC[2] + IF[2], IC[3] + IF[3], IC[4] + IF[4], IC[5] + IF[5])
+    a = _add(_sc(mF, _cr(rFF, jr)), _sc(-1.0, _sym_mul(ICF, e1)))
+    W[6, 0] = mF * jr[0]; W[6, 1] = mF * jr[1]; W[6, 2] = mF * jr[2]
+    W[6, 3] = a[0]; W[6, 4] = a[1]; W[6, 5] = a[2]
+    W[6, 6] = mF * _dot(jr, jr) + _dot(e1, _sym_mul(ICF, e1))
+    b = _add(_sc(mF, _cr(rFF, jp)), _sc(-1.0, _sym_mul(IF, ey)))
+    W[7, 0] = mF * jp[0]; W[7, 1] = mF * jp[1]; W[7, 2] = mF * jp[2]
+    W[7, 3] = b[0]; W[7, 4] = b[1]; W[7, 5] = b[2]
+    W[7, 6] = mF * _dot(jr, jp) + _dot(e1, _sym_mul(IF, ey))
+    W[7, 7] = mF * _dot(jp, jp) + _dot(ey, _sym_mul(IF, ey))
+    # in-place Cholesky M' = L Lᵀ (lower triangle of W[0:8]), then solve into W[8]
+    for j in range(8):
+        d = W[j, j]
+        for k in range(j):
+            d -= W[j, k] * W[j, k]
+        d = np.sqrt(d)
+        W[j, j] = d
+        for i in range(j + 1, 8):
+            sacc = W[i, j]
+            for k in range(j):
+                sacc -= W[i, k] * W[j, k]
+            W[i, j] = sacc / d
+    for i in range(8):
+        sacc = W[8, i]
+        for k in range(i):
+            sacc -= W[i, k] * W[8, k]
+        W[8, i] = sacc / W[i, i]
+    for i in range(7, -1, -1):
+        sacc = W[8, i]
+        for k in range(i + 1, 8):
+            sacc -= W[k, i] * W[8, k]
+        W[8, i] = sacc / W[i, i]
+    # assemble ẋ
+    out[0] = x[7]; out[1] = x[8]; out[2] = x[9]
+    out[3] = 0.5 * (-q1 * w[0] - q2 * w[1] - q3 * w[2])
+    out[4] = 0.5 * (q0 * w[0] + q2 * w[2] - q3 * w[1])
+    out[5] = 0.5 * (q0 * w[1] + q3 * w[0] - q1 * w[2])
+    out[6] = 0.5 * (q0 * w[2] + q1 * w[1] - q2 * w[0])
+    a0, a1, a2 = W[8, 0], W[8, 1], W[8, 2]
+    out[7] = R00 * a0 + R01 * a1 + R02 * a2
+    out[8] = R10 * a0 + R11 * a1 + R12 * a2
+    out[9] = R20 * a0 + R21 * a1 + R22 * a2
+    out[10] = W[8, 3]; out[11] = W[8, 4]; out[12] = W[8, 5]
+    out[13] = ard; out[14] = apd
+    out[15] = W[8, 6]; out[16] = W[8, 7]
+
+
+@njit(cache=True)
+def derivative(x, F, tau, p):
+    """State derivative ẋ = f(x, F, τ; params). Units as the module docstring."""
+    out = np.empty(NX)
+    _derivative_into(x, F, tau, p, out, np.empty((9, 8)))
+    return out
+
+
+@njit(cache=True)
+def _rk4_into(x, F, tau, p, dt, xn, K, W):
+    """One RK4 step from ``x`` into ``xn`` (may alias ``x``); ``K`` (5, 17) and
+    ``W`` (9, 8) are scratch. Renormalises q. No allocation."""
+    k1, k2, k3, k4, xt = K[0], K[1], K[2], K[3], K[4]
+    _derivative_into(x, F, tau, p, k1, W)
+    for i in range(NX):
+        xt[i] = x[i] + 0.5 * dt * k1[i]
+    _derivative_into(xt, F, tau, p, k2, W)
+    for i in range(NX):
+        xt[i] = x[i] + 0.5 * dt * k2[i]
+    _derivative_into(xt, F, tau, p, k3, W)
+    for i in range(NX):
+        xt[i] = x[i] + dt * k3[i]
+    _derivative_into(xt, F, tau, p, k4, W)
+    h = dt / 6.0
+    for i in range(NX):
+        xn[i] = x[i] + h * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    n = np.sqrt(xn[3] * xn[3] + xn[4] * xn[4] + xn[5] * xn[5] + xn[6] * xn[6])
+    for i in range(3, 7):
+        xn[i] /= n
+
+
 @njit(cache=True)
 def rk4_step(x, F, tau, p, dt):
     """One classical Runge–Kutta step of ``dt`` s with inputs held; renormalises q."""
-    k1 = derivative(x, F, tau, p)
-    k2 = derivative(x + 0.5 * dt * k1, F, tau, p)
-    k3 = derivative(x + 0.5 * dt * k2, F, tau, p)
-    k4 = derivative(x + dt * k3, F, tau, p)
-    xn = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    xn[3:7] /= np.sqrt(np.sum(xn[3:7] ** 2))
+    xn = np.empty(NX)
+    _rk4_into(x, F, tau, p, dt, xn, np.empty((5, NX)), np.empty((9, 8)))
+    return xn
+
+
+@njit(cache=True)
+def rk4_steps(x, F, tau, p, dt, n):
+    """``n`` RK4 steps of ``dt`` s with inputs held; returns the new state (x untouched)."""
+    xn = x.copy()
+    K = np.empty((5, NX)); W = np.empty((9, 8))
+    for _ in range(n):
+        _rk4_into(xn, F, tau, p, dt, xn, K, W)
     return xn
 
 

@@ -25,10 +25,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from t3link.airframe import G, Airframe
 from sim_vehicle import dynamics as dyn
 from sim_vehicle.sensors import Sensors
+
+_F64 = np.dtype(np.float64)
 
 __all__ = ["Vehicle", "Event", "CRASH_SPEED", "CRASH_TILT"]
 
@@ -91,6 +94,17 @@ class Vehicle:
         self._rotor_alpha = 1.0 - math.exp(-self.dt / airframe.rotor.tau)
         self._servo_alpha = 1.0 - math.exp(-self.dt * 2 * math.pi * airframe.servo.bandwidth_hz)
         self.sensors = Sensors(airframe, seed, ideal=ideal_sensors)
+        # kernel scratch: RK4 stages, Cholesky workspace, trial state, pose history ring
+        self._use_fast = True
+        self._K = np.empty((5, dyn.NX))
+        self._W = np.empty((9, 8))
+        self._xt = np.empty(dyn.NX)
+        n_hist = int(math.ceil(self.sensors.latency / self.dt)) + 3
+        self._hist = np.empty((n_hist, 1 + dyn.NX))
+        self._flags = np.zeros(4, dtype=np.bool_)  # armed, timed out, crashed, landed
+        self._scal = np.zeros(3)  # t, last command t, command timeout (s)
+        self._consts = np.array([airframe.F_max, airframe.servo.torque_max, self._rotor_alpha,
+                                 self._servo_alpha, airframe.M * G, self.dt])
         if airborne:
             self.armed = True
             self.act.thrust[:] = airframe.hover_thrust
@@ -134,17 +148,65 @@ class Vehicle:
 
     # ------------------------------------------------------------------ time
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps."""
-        for _ in range(n):
-            self._update_actuators()
-            if self.landed:
-                self._ground_step()
-            else:
-                self.x = dyn.rk4_step(self.x, self.act.thrust, self.act.torque, self.params, self.dt)
-                self._check_ground_and_crash()
-            self.step_count += 1
+        """Advance ``n`` physics steps.
+
+        Runs of steps in which nothing happens (no event, no flag change) go
+        through one compiled kernel (:func:`_advance`); the step that would
+        raise an event (timeout, take-off, touchdown, crash) is then taken by
+        the Python path below, so both paths give the same flight.
+        """
+        done = 0
+        while done < n:
+            if self._use_fast:
+                done += self._fast_steps(n - done)
+                if done >= n:
+                    break
+            self._step_slow()
+            done += 1
+
+    def _step_slow(self) -> None:
+        """One physics step, the plain Python path (reference for the kernel)."""
+        self._update_actuators()
+        if self.landed:
+            self._ground_step()
+        else:
+            self.x = dyn.rk4_step(self.x, self.act.thrust, self.act.torque, self.params, self.dt)
+            self._check_ground_and_crash()
+        self.step_count += 1
+        self.t = self.step_count * self.dt
+        self.sensors.record(self.t, self.x)
+
+    def _fast_steps(self, n: int) -> int:
+        """Up to ``n`` uneventful steps in the kernel; returns how many were taken."""
+        a = self.act
+        arrays = (a.thrust, a.torque, a.cmd_thrust, a.cmd_servo)
+        if not all(type(v) is np.ndarray and v.dtype == _F64 and v.flags.c_contiguous for v in arrays):
+            # someone assigned a list or another dtype: normalise once, then the kernel can use them
+            for name in ("thrust", "torque", "cmd_thrust", "cmd_servo"):
+                setattr(a, name, np.ascontiguousarray(getattr(a, name), dtype=np.float64))
+        xdot = self._xdot
+        if type(xdot) is not np.ndarray or xdot.dtype != _F64 or xdot.shape != (dyn.NX,):
+            self._xdot = xdot = np.array(xdot, dtype=np.float64).reshape(dyn.NX)
+        x = np.array(self.x, dtype=np.float64)  # a new array: holders of the old self.x keep theirs
+        s = self._scal
+        s[0], s[1], s[2] = self.t, self._last_command_t, self.command_timeout
+        fl = self._flags
+        fl[0], fl[1], fl[2], fl[3] = self.armed, self._timed_out, self.crashed, self.landed
+        k = _advance(x, a.thrust, a.torque, a.cmd_thrust, a.cmd_servo, np.asarray(self.motor_ok, np.bool_),
+                     fl, s, self._consts, self.params, n, self.step_count, self._hist, xdot,
+                     self._K, self._W, self._xt)
+        if k:
+            self.x = x
+            # Sensors only need the poses of the last latency window (mocap delay):
+            # record those, in order; the older ones would be dropped at once.
+            h = self._hist
+            m = h.shape[0]
+            for j in range(max(0, k - m), k):
+                row = h[j % m]
+                self.sensors.record(float(row[0]), row[1:])
+            self.step_count += k
             self.t = self.step_count * self.dt
-            self.sensors.record(self.t, self.x)
+        return k
 
     def step_sample(self) -> None:
         """Advance to the next IMU sample."""
@@ -234,3 +296,64 @@ class Vehicle:
         pitch = -math.asin(max(-1.0, min(1.0, R_F[2, 0])))
         yaw = math.atan2(R_F[1, 0], R_F[0, 0])
         return np.array([roll, pitch, yaw])
+
+
+@njit(cache=True)
+def _advance(x, thrust, torque, cmd_thrust, cmd_servo, motor_ok, flags, scal, consts, params,
+             n, step_count, hist, xdot, K, W, xt):
+    """Up to ``n`` steps of :meth:`Vehicle._step_slow` that raise no event.
+
+    Mutates ``x``, ``thrust``, ``torque``, ``xdot`` and writes row ``j %
+    len(hist)`` = (t, x) after step j. ``flags`` = armed, timed out, crashed,
+    landed; ``scal`` = t, last command t, command timeout (s); ``consts`` =
+    F_max (N), servo torque limit (N m), rotor and servo lag factors per step,
+    weight (N), dt (s). Stops *before* a step that would time
+    out the override stream, take off, touch down or crash (nothing of that
+    step is committed) and returns the number of steps taken.
+    """
+    armed, timed_out, crashed, landed = flags[0], flags[1], flags[2], flags[3]
+    t, last_command_t, command_timeout = scal[0], scal[1], scal[2]
+    F_max, torque_max, rotor_alpha, servo_alpha, weight, dt = (consts[0], consts[1], consts[2],
+                                                               consts[3], consts[4], consts[5])
+    nt = np.empty(4)
+    nq = np.empty(2)
+    airborne_last = False
+    k = 0
+    while k < n:
+        if armed and not timed_out and t - last_command_t > command_timeout:
+            break
+        live = armed and not timed_out and not crashed
+        for i in range(4):
+            target = cmd_thrust[i] * F_max if (motor_ok[i] and live) else 0.0
+            nt[i] = thrust[i] + (target - thrust[i]) * rotor_alpha
+        for i in range(2):
+            target = cmd_servo[i] * torque_max if live else 0.0
+            nq[i] = torque[i] + (target - torque[i]) * servo_alpha
+        if landed:
+            if not crashed:
+                if nt[0] + nt[1] + nt[2] + nt[3] > weight:
+                    break  # take-off: the Python path raises the event
+                xdot[:] = 0.0
+            airborne_last = False
+        else:
+            dyn._rk4_into(x, nt, nq, params, dt, xt, K, W)
+            qw, qx, qy, qz = xt[3], xt[4], xt[5], xt[6]
+            roll = np.arctan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+            s = min(1.0, max(-1.0, 2 * (qw * qy - qz * qx)))
+            pitch = np.arcsin(s)
+            if not crashed and (abs(roll) > CRASH_TILT or abs(pitch) > CRASH_TILT):
+                break
+            if xt[2] >= 0.0 and xt[9] > 0.0:
+                break
+            x[:] = xt
+            airborne_last = True
+        thrust[:] = nt
+        torque[:] = nq
+        k += 1
+        t = (step_count + k) * dt
+        row = hist[(k - 1) % hist.shape[0]]
+        row[0] = t
+        row[1:] = x
+    if airborne_last:
+        dyn._derivative_into(x, thrust, torque, params, xdot, W)
+    return k
