@@ -1,0 +1,87 @@
+"""The rerun recording: written from a real truth log, opened with rerun's own reader
+(rerun.chunk.RrdReader), holds the expected entity paths, the vehicle_time timeline and a
+blueprint; a bad --rerun mode is refused."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+
+from mission.telemetry_rerun import ENTITY_PATHS, TIMELINE, RerunTelemetry, frames_from_truth, parse_rerun_mode
+from sim_vehicle.truth_log import TruthLog
+from sim_vehicle.vehicle import Vehicle
+from t3link.airframe import load_airframe
+from t3link.trajectory import Trajectory
+
+
+def rrd_entities(path) -> dict[str, set[str]]:
+    """entity path -> timelines, read back with rerun's reader."""
+    store = rc.RrdReader(str(path)).store()
+    out: dict[str, set[str]] = {}
+    for line in str(store.summary()).splitlines():
+        ent, _, rest = line.partition(" rows=")
+        tl = rest.split("timelines=[")[1].split("]")[0] if "timelines=[" in rest else ""
+        out.setdefault(ent.strip(), set()).update(x.strip(" '") for x in tl.split(",") if x.strip())
+    return out
+
+
+@pytest.fixture(scope="module")
+def rrd(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rrd")
+    af = load_airframe("inverted")
+    v = Vehicle(af, seed=2, position=(0, 0, -1.5), airborne=True)
+    log = TruthLog(d / "truth.csv", rate=250)
+    hover = np.full(4, af.hover_thrust / af.F_max)
+    for k in range(500):
+        if k == 250:
+            v.inject_failure(2)
+        v.set_command(hover, [0.0, 0.0])
+        v.step_sample()
+        log.update(v)
+    log.close()
+    from mission.metrics import load_truth
+    truth = load_truth(d / "truth.csv")
+    rt = RerunTelemetry(af, files=[d / "telemetry.rrd"], rate=50)
+    n = sum(rt.log(f) for f in frames_from_truth(truth, Trajectory({"z": -1.5})))
+    rt.event(0.5, "motor 2 failure injected", "WARN")
+    rt.close()
+    return d / "telemetry.rrd", n
+
+
+def test_rrd_opens_and_holds_entities(rrd):
+    path, n = rrd
+    assert 45 <= n <= 55  # 1 s of truth at 50 Hz
+    reader = rc.RrdReader(str(path))
+    assert len(reader.recordings()) == 1
+    assert len(reader.blueprints()) >= 1  # the layout travels with the file
+    ents = rrd_entities(path)
+    for e in ENTITY_PATHS:
+        assert "/" + e in ents, e
+    assert TIMELINE in ents["/world/vehicle/tp"]
+    assert TIMELINE in ents["/plots/motors/m2"]
+
+
+def test_dead_motor_marked(rrd):
+    """After the failure the rotor points label motor 2 DEAD and colour it red; before, none."""
+    path, _ = rrd
+    chunks = [c for c in rc.RrdReader(str(path)).store().stream().to_chunks()
+              if str(c.entity_path) == "/world/vehicle/tp/rotors"]
+    labels, colors = [], []
+    for c in chunks:
+        rb = c.to_record_batch()
+        labels += rb.column("Points3D:labels").to_pylist()
+        colors += rb.column("Points3D:colors").to_pylist()
+    assert labels[0] == ["M1", "M2", "M3", "M4"]
+    assert labels[-1] == ["M1", "M2 DEAD", "M3", "M4"]
+    last = [((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255) for c in colors[-1]]
+    assert last[1][0] > 200 and last[1][2] < 80  # red
+    assert last[0][2] > 150  # the others blue
+
+
+def test_parse_mode():
+    assert parse_rerun_mode("spawn") == ("spawn", None)
+    assert parse_rerun_mode("save:/tmp/x.rrd") == ("save", "/tmp/x.rrd")
+    with pytest.raises(ValueError, match="spawn, serve or save:FILE"):
+        parse_rerun_mode("save:")
+    with pytest.raises(ValueError):
+        parse_rerun_mode("browser")
