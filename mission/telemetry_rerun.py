@@ -210,7 +210,7 @@ class RerunTelemetry:
                 static=True)
         c = self._fp_cog_local()
         rec.log("world/vehicle/tp/fp/body",
-                rr.Boxes3D(centers=[c], half_sizes=[[0.04, 0.035, max(0.03, af.d_F / 2)]],
+                rr.Boxes3D(centers=[c], half_sizes=[[0.035, 0.03, 0.05]],
                            colors=[(200, 160, 60)], fill_mode="solid"), static=True)
         rec.log("world/vehicle/tp/fp/link", rr.LineStrips3D([[[0, 0, 0], c]], radii=0.005,
                                                              colors=[GREY]), static=True)
@@ -251,7 +251,7 @@ class RerunTelemetry:
         ok = np.asarray(f.motor_ok, dtype=bool)
         colors = [BLUE if o else RED for o in ok]
         rec.log("world/vehicle/tp/rotors",
-                rr.Points3D(self._rotors, radii=[0.05 if o else 0.06 for o in ok], colors=colors,
+                rr.Points3D(self._rotors, radii=[0.03 if o else 0.04 for o in ok], colors=colors,
                             labels=[f"M{i + 1}" + ("" if o else " DEAD") for i, o in enumerate(ok)],
                             show_labels=True))
         thrust = np.asarray(f.thrust, dtype=float)
