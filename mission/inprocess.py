@@ -26,7 +26,7 @@ from t3link.airframe import Airframe
 from t3link.state import StateAssembler
 from t3link.types import Controller, Reference
 
-__all__ = ["Failure", "InprocessResult", "run_inprocess", "hold", "TRACE_COLUMNS"]
+__all__ = ["Failure", "InprocessResult", "run_inprocess", "fly_and_measure", "hold", "TRACE_COLUMNS"]
 
 TRACE_COLUMNS = ("t", "x", "y", "z", "roll", "pitch", "yaw", "alpha_r", "alpha_p",
                  "F1", "F2", "F3", "F4", "x_ref", "y_ref", "z_ref", "yaw_ref", "mode", "crashed")
@@ -120,3 +120,23 @@ def run_inprocess(af: Airframe, controller: Controller, reference: Callable[[flo
             log.close()
     detections = list(getattr(getattr(controller, "detector", None), "detections", []))
     return InprocessResult(rows, list(vehicle.events), announcements, detections, vehicle.crashed, switch_times)
+
+
+def fly_and_measure(af: Airframe, controller: Controller, trajectory, duration: float,
+                    failures=(), seed: int = 0, airborne_at=None, workdir: str | Path | None = None):
+    """Fly in process along a :class:`t3link.trajectory.Trajectory` and return
+    ``(result, metrics)`` with the SPEC §7 metrics computed on the ground truth
+    (``mission.metrics``). The truth log goes to ``workdir`` (a temporary
+    folder by default)."""
+    import tempfile
+
+    from mission.metrics import ModeSwitch, compute_metrics, load_events, load_truth
+    from sim_vehicle.truth_log import events_path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(workdir or tmp) / "truth.csv"
+        result = run_inprocess(af, controller, trajectory.at, duration, seed=seed, failures=failures,
+                               airborne_at=airborne_at, truth_log=path)
+        switches = [ModeSwitch(t, 1) for t in result.switch_times]
+        metrics = compute_metrics(load_truth(path), trajectory, load_events(events_path(path)), switches)
+    return result, metrics

@@ -15,19 +15,26 @@ Per sample:
    fail-safe position, or tracks Block 1's α_d = arcsin(…d_C,d…) through the
    Bessel filter Λ_B with Λ_SC and the torque feed-forward.
 
-The transition (SPEC §3a) is planned: when motor k is found, the CoG
-coordinate that takes over its torque is not commanded at once (the servo
-would throw the light TP over); instead α follows a minimum-jerk path to its
-fail-safe value over ``slew_time`` while the allocator uses the CoG *as it is
-measured* and solves roll, pitch and thrust with the remaining rotors — yaw is
-the axis that yields meanwhile. When α arrives, the crippled attitude channel
-switches to its Λ^FS with its integrator seeded to the torque it was giving
-(bumpless), and the CoG coordinate becomes a commanded column (paper Mode i).
+The transition (SPEC §3a): the light TP takes almost all of a servo swing
+(κ ≈ 0.96, ``geometry.reaction_ratio``), so moving the CoG means rotating the
+*whole* vehicle, and only the external torque F_T·d_C − l·F_k' can do that.
+Two things follow, and both are built in for every failure case:
+
+- the crippled channel's Λ^FS feeds back the whole-vehicle attitude
+  θ_w = q_T − κ(α − α_fs) (the TP attitude as it will be once α sits at its
+  fail-safe value α_fs), which servo torques cannot move; the fast, wrong-way
+  reaction of the TP to a servo swing is not in that loop;
+- the CoG column is commanded only where the CoG can deliver: while the
+  requested offset is more than ``cog_window`` from the measured one, the
+  allocator takes the *measured* CoG as given and makes roll with the rotors,
+  and yaw — the lowest priority — yields. α_d moves at most ``alpha_rate_max``
+  (the planned slew), through the Bessel filter Λ_B. As the CoG arrives, the
+  allocation blends into the paper's Mode i (A_k with the CoG column free).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -35,7 +42,7 @@ from t3link.airframe import G, Airframe
 from t3link.allocation import COL_D1, COL_D2, Configuration, allocate, configuration_for, AllocationError
 from t3link.detector import DetectorConfig, FaultyMotorDetector
 from t3link.flight_controller import AttitudeController, Gains, PositionController
-from t3link.geometry import alpha_for_cog, cog_offset
+from t3link.geometry import alpha_for_cog, cog_offset, reaction_ratio
 from t3link.servo_channel import BesselFilter, ServoController
 from t3link.types import ActuatorCommand, ControllerStatus, Reference, VehicleState
 
@@ -60,28 +67,21 @@ class ControllerConfig:
     gains: Gains = Gains()
     detector: DetectorConfig = DetectorConfig()
     bessel_hz: float = 40.0  # Λ_B cut-off (paper Table II)
-    servo_pid: tuple[float, float, float] = (12.0, 2.0, 0.45)  # Λ_SC: N m/rad, N m/(rad s), N m s/rad
-    slew_time: float = 0.35  # s, planned CoG slew to the fail-safe position
-    arrive_tol: float = 0.08  # rad, |α − α_fs| at which the CoG becomes a commanded column
+    servo_pid: tuple[float, float, float] = (20.0, 2.0, 0.6)  # Λ_SC: N m/rad, N m/(rad s), N m s/rad
+    alpha_rate_max: float = 8.0  # rad/s, planned slew rate of α_d
+    cog_window: float = 0.01  # m, CoG request beyond this from the measured CoG: take the CoG as given
+    compensate_reaction: bool = True  # False: the paper's Λ^FS on the raw TP attitude (for comparison)
     yaw_torque_limit_fs: float = 0.15  # N m, yaw demand in fail-safe flight (yaw acts through the CoG)
 
 
 @dataclass
 class _Joint:
     """State of one servo joint's CoG coordinate."""
-    phase: str = "hold"  # hold | slew | active
-    start: float = 0.0  # rad, α at the start of the slew
-    target: float = 0.0  # rad, fail-safe α
-    t0: float = 0.0
+    phase: str = "hold"  # hold (α = 0, CoG column unused) | active (CoG column in use)
+    target: float = 0.0  # rad, fail-safe α (the equilibrium of the configuration)
+    alpha_d: float = 0.0  # rad, rate-limited request
     bessel: BesselFilter | None = None
     servo: ServoController | None = None
-
-
-def _min_jerk(s: float) -> tuple[float, float, float]:
-    """Position, velocity and acceleration of the 0→1 minimum-jerk profile at s ∈ [0, 1]."""
-    s = min(max(s, 0.0), 1.0)
-    return (10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4,
-            60 * s - 180 * s**2 + 120 * s**3)
 
 
 class T3Controller:
@@ -93,7 +93,7 @@ class T3Controller:
         self.J = whole_vehicle_inertia(af)
         self.position = PositionController(af, config.gains)
         self.attitude = AttitudeController(self.J, config.gains)
-        self.detector = FaultyMotorDetector(af, self.J[:2], self.dt, config.detector)
+        self.detector = FaultyMotorDetector(af, self.J, self.dt, config.detector)
         self.configuration: Configuration = configuration_for(())
         kp, ki, kd = config.servo_pid
         self.joints = [_Joint(servo=ServoController(kp, ki, kd, self.dt),
@@ -119,7 +119,8 @@ class T3Controller:
         flying = state.armed and not state.landed
         if flying:
             blind = tuple(AXIS_OF_COLUMN[c] for c in self.configuration.cog_columns)
-            found = self.detector.update(t, state.gyro, self._last_F, state.motor_thrust, blind)
+            found = self.detector.update(t, state.gyro, self._last_F, state.motor_thrust, blind,
+                                         first_failure_seen=bool(self.status.faulty))
             if found:
                 self._on_failure(t, state, found)
         else:
@@ -127,24 +128,56 @@ class T3Controller:
         att_d, F_T = self.position(state, reference, dt if flying else 0.0)
         if not flying and -reference.position[2] < 0.05:
             F_T = 0.0
-        self._advance_slews(t, state, att_d)
-        tau = self.attitude(state, att_d, dt if flying else 0.0)
-        if self.configuration.mode and not any(j.phase == "slew" for j in self.joints):
+        tau = self.attitude(self._whole_vehicle_view(state), att_d, dt if flying else 0.0)
+        if self.configuration.mode:
             tau[2] = float(np.clip(tau[2], -cfg.yaw_torque_limit_fs, cfg.yaw_torque_limit_fs))
         self._tau_d = tau
         u_d = np.array([tau[0], tau[1], tau[2], F_T])
-        d_meas = cog_offset(af, state.alpha[0], state.alpha[1])
-        given = {c: float(d_meas[c - COL_D1]) for c in self.configuration.cog_columns
-                 if self.joints[JOINT_OF_COLUMN[c]].phase == "slew"}
-        alloc = allocate(af, u_d, self.configuration, F_T=max(F_T, 0.5 * af.M * G), cog_given=given)
+        alloc = self._allocate(u_d, F_T, state)
         F = alloc.thrust if F_T > 0 else np.zeros(4)
         self.last_u = u_d
-        servo = self._servo_torques(t, state, F, alloc.cog)
+        servo = self._servo_torques(state, F, alloc.cog, dt)
         self._last_F = F
         return ActuatorCommand(thrust=F / af.F_max,
                                servo=np.clip(servo / af.servo.torque_max, -1.0, 1.0))
 
     # ----------------------------------------------------------- internals
+    def _whole_vehicle_view(self, state: VehicleState) -> VehicleState:
+        """The state with the crippled axes' attitude replaced by θ_w = q_T − κ(α − α_fs)."""
+        active = [ji for ji, j in enumerate(self.joints) if j.phase == "active"]
+        if not active or not self.cfg.compensate_reaction:
+            return state
+        euler = state.euler.copy()
+        for ji in active:  # joint 0 (α_r) ↔ roll axis 0, joint 1 (α_p) ↔ pitch axis 1
+            j = self.joints[ji]
+            euler[ji] -= reaction_ratio(self.af, j.target) * (state.alpha[ji] - j.target)
+        gyro = state.gyro.copy()
+        for ji in active:
+            gyro[ji] -= reaction_ratio(self.af, self.joints[ji].target) * state.alpha_rate[ji]
+        return replace(state, euler=euler, gyro=gyro)
+
+    def _allocate(self, u_d: np.ndarray, F_T: float, state: VehicleState):
+        """Signal converter with the CoG column taken as given where it cannot deliver yet."""
+        af = self.af
+        F_T_a = max(F_T, 0.5 * af.M * G)
+        free = allocate(af, u_d, self.configuration, F_T=F_T_a)
+        cols = self.configuration.cog_columns
+        if not cols:
+            return free
+        d_meas = cog_offset(af, state.alpha[0], state.alpha[1])
+        given, w = {}, 0.0
+        for c in cols:
+            gap = abs(free.cog[c - COL_D1] - d_meas[c - COL_D1])
+            w = max(w, min(1.0, max(0.0, (gap - 0.5 * self.cfg.cog_window) / (0.5 * self.cfg.cog_window))))
+            given[c] = float(d_meas[c - COL_D1])
+        if w <= 0.0:
+            return free
+        held = allocate(af, u_d, self.configuration, F_T=F_T_a, cog_given=given)
+        # the CoG still goes where the free solution wants it; only the rotors use what is there
+        held.thrust = w * held.thrust + (1 - w) * free.thrust
+        held.cog = free.cog
+        return held
+
     def _on_failure(self, t: float, state: VehicleState, found: list[int]) -> None:
         faulty = set(self.status.faulty) | set(found)
         try:
@@ -154,54 +187,40 @@ class T3Controller:
             self._announce.append((t, f"T3: motors {sorted(faulty)} failed: {exc}"))
             self.status = ControllerStatus(self.status.mode, tuple(sorted(faulty)), t)
             return
+        view_before = self._whole_vehicle_view(state)
         self.configuration = config
         # fail-safe α for the new configuration: the CoG that balances u = (0, 0, 0, Mg)
         hover = allocate(self.af, np.array([0.0, 0.0, 0.0, self.af.M * G]), config)
         a_fs = alpha_for_cog(self.af, hover.cog[0], hover.cog[1], limit=self.af.servo.joint_limit)
         for col in config.cog_columns:
-            j = self.joints[JOINT_OF_COLUMN[col]]
+            ji = JOINT_OF_COLUMN[col]
+            j = self.joints[ji]
+            j.target = a_fs[ji]
             if j.phase == "hold":
-                j.phase, j.t0 = "slew", t
-                j.start = float(state.alpha[JOINT_OF_COLUMN[col]])
-            j.target = a_fs[JOINT_OF_COLUMN[col]]
+                j.phase = "active"
+                j.alpha_d = float(state.alpha[ji])
+                j.bessel.reset(j.alpha_d)
+                axis = AXIS_OF_COLUMN[col]
+                att_d = view_before.euler  # bumpless: continue from the torque it was giving
+                self.attitude.switch(axis, True, self._whole_vehicle_view(state), att_d, self._tau_d[axis])
         self.status = ControllerStatus(config.mode, tuple(sorted(faulty)), t)
         names = {1: "Mode 1 (roll through the CoG)", 2: "Mode 2 (pitch through the CoG)",
                  3: "dual-failure mode (roll and pitch through the CoG)"}
         self._announce.append((t, f"T3: motor {','.join(map(str, sorted(found)))} failed at "
                                   f"t={t:.3f}s -> {names[config.mode]}"))
 
-    def _advance_slews(self, t: float, state: VehicleState, att_d: np.ndarray) -> None:
-        for col in self.configuration.cog_columns:
-            ji = JOINT_OF_COLUMN[col]
-            j = self.joints[ji]
-            if j.phase != "slew":
-                continue
-            done = t - j.t0 >= self.cfg.slew_time
-            if done and abs(state.alpha[ji] - j.target) < self.cfg.arrive_tol:
-                j.phase = "active"
-                axis = AXIS_OF_COLUMN[col]
-                self.attitude.switch(axis, True, state, att_d, self._tau_d[axis])
-                j.bessel.reset(float(state.alpha[ji]))
-                self._announce.append((t, f"T3: CoG at its fail-safe position (alpha={state.alpha[ji]:+.2f} rad); "
-                                          f"{'roll' if axis == 0 else 'pitch'} now flies through the CoG"))
-
-    def _servo_torques(self, t: float, state: VehicleState, F: np.ndarray, cog_d: np.ndarray) -> np.ndarray:
+    def _servo_torques(self, state: VehicleState, F: np.ndarray, cog_d: np.ndarray, dt: float) -> np.ndarray:
         l = self.af.l
         thrust_torque = np.array([l * (F[1] - F[3]), l * (F[0] - F[2])])  # on the TP, roll / pitch
         alpha_block1 = alpha_for_cog(self.af, cog_d[0], cog_d[1], limit=self.af.servo.joint_limit)
         out = np.zeros(2)
+        step = self.cfg.alpha_rate_max * dt
         for ji, j in enumerate(self.joints):
-            a, ad = state.alpha[ji], state.alpha_rate[ji]
             if j.phase == "hold":
-                alpha_d, rate_d, ff = 0.0, 0.0, 0.0
-            elif j.phase == "slew":
-                s, sd, _ = _min_jerk((t - j.t0) / self.cfg.slew_time)
-                span = j.target - j.start
-                alpha_d, rate_d = j.start + span * s, span * sd / self.cfg.slew_time
-                ff = -thrust_torque[ji]
+                alpha_d, ff = 0.0, 0.0
             else:
-                alpha_d, rate_d = j.bessel(alpha_block1[ji]), 0.0
-                ff = -thrust_torque[ji]
+                j.alpha_d += float(np.clip(alpha_block1[ji] - j.alpha_d, -step, step))
+                alpha_d, ff = j.bessel(j.alpha_d), -thrust_torque[ji]
             self.last_alpha_d[ji] = alpha_d
-            out[ji] = j.servo(alpha_d, a, ad, rate_d, ff)
+            out[ji] = j.servo(alpha_d, state.alpha[ji], state.alpha_rate[ji], 0.0, ff)
         return out

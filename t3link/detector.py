@@ -62,9 +62,9 @@ def table1(qdd: np.ndarray, beta: np.ndarray) -> int | None:
 class FaultyMotorDetector:
     """Latched detector. ``update`` once per IMU sample; ``faulty`` is the set found."""
 
-    def __init__(self, af: Airframe, inertia_rp: np.ndarray, dt: float, cfg: DetectorConfig = DetectorConfig()):
+    def __init__(self, af: Airframe, inertia: np.ndarray, dt: float, cfg: DetectorConfig = DetectorConfig()):
         self.af, self.cfg, self.dt = af, cfg, dt
-        self.inertia = np.asarray(inertia_rp, float)  # roll, pitch inertia about the CoG, kg m²
+        self.inertia = np.asarray(inertia, float)  # roll, pitch, yaw inertia about the CoG, kg m²
         self.beta = beta_threshold(af, cfg.gamma)
         self._a_gyro = 1.0 - math.exp(-2 * math.pi * cfg.gyro_cutoff_hz * dt)
         self._a_acc = 1.0 - math.exp(-2 * math.pi * cfg.accel_cutoff_hz * dt)
@@ -85,12 +85,15 @@ class FaultyMotorDetector:
         self._exp_f2 = None
 
     def update(self, t: float, gyro: np.ndarray, commanded_F: np.ndarray,
-               reported_F: np.ndarray | None = None, blind_axes: tuple[int, ...] = ()) -> list[int]:
+               reported_F: np.ndarray | None = None, blind_axes: tuple[int, ...] = (),
+               first_failure_seen: bool = False) -> list[int]:
         """Feed one sample; returns motors newly found faulty (latched).
 
         ``commanded_F`` (N) is what the controller asked for at the previous
         sample; ``blind_axes`` (0 roll, 1 pitch) are axes whose residual is not
-        trusted right now (the CoG channel is moving there).
+        trusted (the CoG acts there). After a first failure the vehicle flies
+        far from the residual's rigid-body model, so the IMU channel asks for
+        twice β and twice the confirmation there.
         """
         cfg = self.cfg
         if self._model_F is None:
@@ -106,7 +109,11 @@ class FaultyMotorDetector:
         self.qdd += (raw - self.qdd) * self._a_acc
         F = self._model_F
         l = self.af.l
-        expected = np.array([l * (F[1] - F[3]), l * (F[0] - F[2])]) / self.inertia
+        J = self.inertia
+        p, q, r = (float(v) for v in gyro)
+        # Euler's equations: the gyroscopic terms are not a fault
+        expected = np.array([l * (F[1] - F[3]) + (J[1] - J[2]) * q * r,
+                             l * (F[0] - F[2]) + (J[2] - J[0]) * p * r]) / J[:2]
         # the filtered measurement lags the model by the derivative filter; compare like with like
         if self._exp_f is None:
             self._exp_f = expected.copy()
@@ -119,11 +126,12 @@ class FaultyMotorDetector:
             res = self.residual.copy()
             for ax in blind_axes:
                 res[ax] = 0.0
-            k = table1(res, self.beta)
+            scale, need = (2.0, 2 * cfg.confirm_samples) if first_failure_seen else (1.0, cfg.confirm_samples)
+            k = table1(res, scale * self.beta)
             if k is not None and k not in self.faulty and F[k - 1] > cfg.esc_min_thrust:
                 self._imu_count = self._imu_count + 1 if k == self._imu_candidate else 1
                 self._imu_candidate = k
-                if self._imu_count >= cfg.confirm_samples:
+                if self._imu_count >= need:
                     found.append(k)
                     self.detections.append((t, k, "imu"))
             else:

@@ -54,7 +54,7 @@ class Gains:
     # attitude: angular acceleration per rad, per rad·s, per rad/s; times inertia gives torque
     att: tuple[float, float, float] = (225.0, 60.0, 24.0)
     yaw: tuple[float, float, float] = (25.0, 4.0, 9.0)
-    att_fs: tuple[float, float, float] = (36.0, 6.0, 9.0)  # crippled channel (through the CoG)
+    att_fs: tuple[float, float, float] = (64.0, 8.0, 14.0)  # crippled channel (through the CoG)
     yaw_fs: tuple[float, float, float] = (6.0, 0.5, 4.5)  # yaw in fail-safe flight (through the CoG too)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from t3link.airframe import Airframe
 
-__all__ = ["cog_offset", "alpha_for_cog", "cog_gain", "GeometryError"]
+__all__ = ["cog_offset", "alpha_for_cog", "cog_gain", "reaction_ratio", "GeometryError"]
 
 
 class GeometryError(ValueError):
@@ -65,3 +65,21 @@ def alpha_for_cog(af: Airframe, d1: float, d2: float, limit: float | None = None
     if limit is not None:
         ar, ap = max(-limit, min(limit, ar)), max(-limit, min(limit, ap))
     return ar, ap
+
+
+def reaction_ratio(af: Airframe, alpha: float) -> float:
+    """κ: how much of a relative-attitude change the TP takes when no external torque acts.
+
+    Planar two-body model about one joint axis, CoG fixed, zero angular
+    momentum: L = A·θ̇_T + B·θ̇_F with
+    A = J_T + μ(d_T² + c), B = J_F + μ(d_F² + c), c = s·d_T·d_F·cos α,
+    μ = m_T m_F / (m_T + m_F). Then θ̇_T = κ·α̇ with κ = B / (A + B), and
+    θ_w = θ_T − κ·α is the attitude of the vehicle as a whole, which internal
+    (servo) torques cannot change. With Table II κ ≈ 0.96: the light TP takes
+    almost all of a servo swing, the heavy FP hardly moves.
+    """
+    mu = af.m_T * af.m_F / (af.m_T + af.m_F)
+    c = af.fp_sign * af.d_T * af.d_F * math.cos(alpha)
+    A = af.J_T[0] + mu * (af.d_T ** 2 + c)
+    B = af.J_F[0] + mu * (af.d_F ** 2 + c)
+    return B / (A + B)
