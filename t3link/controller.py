@@ -93,7 +93,8 @@ class T3Controller:
         self.J = whole_vehicle_inertia(af)
         self.position = PositionController(af, config.gains)
         self.attitude = AttitudeController(self.J, config.gains)
-        self.detector = FaultyMotorDetector(af, self.J, self.dt, config.detector)
+        kappa = (reaction_ratio(af, 0.0), reaction_ratio(af, 0.0))
+        self.detector = FaultyMotorDetector(af, self.J, self.dt, config.detector, kappa)
         self.configuration: Configuration = configuration_for(())
         kp, ki, kd = config.servo_pid
         self.joints = [_Joint(servo=ServoController(kp, ki, kd, self.dt),
@@ -120,7 +121,8 @@ class T3Controller:
         if flying:
             blind = tuple(AXIS_OF_COLUMN[c] for c in self.configuration.cog_columns)
             found = self.detector.update(t, state.gyro, self._last_F, state.motor_thrust, blind,
-                                         first_failure_seen=bool(self.status.faulty))
+                                         first_failure_seen=bool(self.status.faulty),
+                                         alpha_rate=state.alpha_rate)
             if found:
                 self._on_failure(t, state, found)
         else:

@@ -9,8 +9,12 @@ Table I on its own would trip on any aggressive manoeuvre, since it compares
 the raw angular acceleration with β (Eq. 34). So the detector applies Table I
 to a *residual*: measured minus the angular acceleration the controller itself
 commanded (its last allocated torque through the rotor lag, divided by the
-vehicle's roll/pitch inertia about the CoG). A healthy vehicle's residual is
-noise; a stopped motor k leaves l·F_k unexplained with the sign of Table I.
+vehicle's roll/pitch inertia about the CoG). The measured side is the
+acceleration of the vehicle *as a whole*, ω_T − κ·α̇ (κ from
+``geometry.reaction_ratio``): the light TP alone jerks whenever the servo
+joint flexes, the whole vehicle only answers external torques, which is what
+the rotor model predicts. A healthy vehicle's residual is noise; a stopped
+motor k leaves l·F_k unexplained with the sign of Table I.
 The residual has to stay beyond β for ``confirm_samples`` samples in a row.
 
 Where the vehicle reports per-motor thrust (ACTUATOR_OUTPUT_STATUS, ESC
@@ -62,10 +66,12 @@ def table1(qdd: np.ndarray, beta: np.ndarray) -> int | None:
 class FaultyMotorDetector:
     """Latched detector. ``update`` once per IMU sample; ``faulty`` is the set found."""
 
-    def __init__(self, af: Airframe, inertia: np.ndarray, dt: float, cfg: DetectorConfig = DetectorConfig()):
+    def __init__(self, af: Airframe, inertia: np.ndarray, dt: float, cfg: DetectorConfig = DetectorConfig(),
+                 kappa=(0.0, 0.0)):
         self.af, self.cfg, self.dt = af, cfg, dt
         self.inertia = np.asarray(inertia, float)  # roll, pitch, yaw inertia about the CoG, kg m²
         self.beta = beta_threshold(af, cfg.gamma)
+        self.kappa = np.asarray(kappa, float)  # TP share of a servo swing, roll / pitch joint
         self._a_gyro = 1.0 - math.exp(-2 * math.pi * cfg.gyro_cutoff_hz * dt)
         self._a_acc = 1.0 - math.exp(-2 * math.pi * cfg.accel_cutoff_hz * dt)
         self._a_rotor = 1.0 - math.exp(-dt / af.rotor.tau)
@@ -86,7 +92,7 @@ class FaultyMotorDetector:
 
     def update(self, t: float, gyro: np.ndarray, commanded_F: np.ndarray,
                reported_F: np.ndarray | None = None, blind_axes: tuple[int, ...] = (),
-               first_failure_seen: bool = False) -> list[int]:
+               first_failure_seen: bool = False, alpha_rate=(0.0, 0.0)) -> list[int]:
         """Feed one sample; returns motors newly found faulty (latched).
 
         ``commanded_F`` (N) is what the controller asked for at the previous
@@ -99,7 +105,7 @@ class FaultyMotorDetector:
         if self._model_F is None:
             self._model_F = np.array(commanded_F, float)
         self._model_F += (np.asarray(commanded_F, float) - self._model_F) * self._a_rotor
-        w = np.asarray(gyro[:2], float)
+        w = np.asarray(gyro[:2], float) - self.kappa * np.asarray(alpha_rate, float)
         if self._w is None:
             self._w = w.copy()
             self._w_prev = w.copy()
