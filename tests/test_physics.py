@@ -224,3 +224,29 @@ def test_vehicle_fast_path_equals_python_path():
     assert {"takeoff", "landed", "crash", "failure", "override_timeout"} <= kinds
     assert ev_fast == ev_slow
     np.testing.assert_array_equal(fast, slow)
+
+
+@pytest.mark.parametrize("name", AIRFRAMES)
+def test_alpha_pole_at_level_hover_matches_two_body_closed_form(name):
+    """Planar two-body linearisation (docs/physics.md): with μ = m_T m_F / (m_T + m_F),
+    a = J_T + μ z_c², b = μ z_c z_f, c = J_F + μ z_f² (z_c = d_T, z_f = ∓d_F),
+    λ² = −m_F z_f g (a + b) / (a c − b²). The paper's Eq. 28 is its μ → 0 limit."""
+    af, p = _ideal(name)
+    x0 = dyn.rest_state((0, 0, -10))
+    F = np.full(4, af.M * G / 4)
+    idx = [10, 11, 12, 13, 14, 15, 16]
+    A = np.empty((7, 7))
+    for j, i in enumerate(idx):
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += 1e-6
+        xm[i] -= 1e-6
+        A[:, j] = (dyn.derivative(xp, F, np.zeros(2), p)[idx] - dyn.derivative(xm, F, np.zeros(2), p)[idx]) / 2e-6
+    ev = np.linalg.eigvals(A)
+    mu = af.m_T * af.m_F / (af.m_T + af.m_F)
+    zc, zf = af.d_T, af.fp_sign * af.d_F
+    a, b, c = af.J_T[0] + mu * zc ** 2, mu * zc * zf, af.J_F[0] + mu * zf ** 2
+    lam2 = -af.m_F * zf * G * (a + b) / (a * c - b * b)
+    if name == "inverted":
+        assert lam2 > 0 and ev.real.max() == pytest.approx(math.sqrt(lam2), rel=1e-5)
+    else:
+        assert lam2 < 0 and np.abs(ev.imag).max() == pytest.approx(math.sqrt(-lam2), rel=1e-5)
