@@ -83,6 +83,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    import warnings
+
+    from t3link.airframe import AirframeWarning
+    # Table II's inertias break the triangle inequality (SPEC §3): known, documented, not news per run
+    warnings.filterwarnings("ignore", category=AirframeWarning)
     from mission.scenario import ScenarioError, list_scenarios, load_scenario
 
     if args.cmd == "list":
