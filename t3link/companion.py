@@ -14,7 +14,8 @@ controller of the :class:`t3link.types.Controller` protocol and a
    cut the motors, disarm, return.
 
 Every HIGHRES_IMU gets exactly one answer, in lockstep and in real time
-alike (in real time a sample that arrives late is still answered: the
+alike (a sample the vehicle re-sends gets the same answer again, and the
+controller never sees it twice) (in real time a sample that arrives late is still answered: the
 controller's filters and the detector want every sample).
 
 Link loss: after ``resend_after`` s of silence the last command is sent again
@@ -84,6 +85,7 @@ class Companion:
         self.timing = timing
         self.telemetry = Telemetry(conn, on_text=self._vehicle_text)
         self.actuators = ActuatorSender(conn)
+        self.telemetry.on_repeat = self._on_repeat
         self.status = StatusReporter(conn)
         self.flightlog = FlightLog(log_path) if log_path else None
         self.link_lost = False
@@ -222,12 +224,27 @@ class Companion:
         try:
             self.conn.disarm()
             self._announce(t, "T3 landed, disarmed")
+            self._drain(0.2)
         except CommandError as exc:
             self._event(t, "companion", f"disarm failed: {exc}")
             raise
         finally:
             if self.flightlog is not None:
                 self.flightlog.flush()
+
+    def _on_repeat(self, time_usec: int) -> None:
+        """The vehicle asked again for a sample already answered: the same answer again."""
+        if time_usec == self.actuators.last_time_usec:
+            self.actuators.resend_last()
+
+    def _drain(self, seconds: float) -> None:
+        """Answer the samples still coming (motors off) for ``seconds`` of wall time, so a
+        lockstep vehicle steps past the disarm and its own log shows it."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            state = self.telemetry.next_state(max(0.0, deadline - time.monotonic()))
+            if state is not None:
+                self.actuators.send(ZERO_COMMAND, self.telemetry.last_time_usec)
 
     def _announce(self, t: float | None, text: str, severity: int = mavlink.MAV_SEVERITY_NOTICE,
                   source: str = "companion") -> None:

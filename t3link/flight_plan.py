@@ -6,9 +6,10 @@ vehicle time, and still lands on request.
 
 Phases: ``idle`` (on the ground, not started) → ``takeoff`` (a smooth ramp
 from where the vehicle stands to the hold point) → ``hold`` → ``land`` (on
-request: a smooth ramp down to a point ``sink`` m below the ground, so that the
-vehicle really touches down and the position loop then pulls thrust below
-weight) → ``landed`` (the companion cuts the motors and disarms).
+request: a smooth ramp down to ``flare_height`` above the ground, then a
+constant ``touchdown_speed`` descent to ``sink`` m below the ground, so that
+the vehicle touches down slowly, whatever the landing speed, and the position
+loop then pulls thrust below weight) → ``landed`` (the companion cuts the motors and disarms).
 
 The ramps are minimum-jerk (quintic) profiles s(τ) = 10τ³ − 15τ⁴ + 6τ⁵: zero
 velocity and acceleration at both ends, so the reference never asks for a
@@ -82,7 +83,8 @@ class FlightPlan:
 
     def __init__(self, hold=(0.0, 0.0, -1.5), yaw: float = 0.0, *, climb_speed: float = 0.5,
                  land_speed: float = 0.3, ground_z: float = 0.0, sink: float = 0.1,
-                 min_ramp: float = 1.0, trajectory=None):
+                 min_ramp: float = 1.0, trajectory=None, flare_height: float = 0.3,
+                 touchdown_speed: float = 0.15):
         hold = np.asarray(hold, dtype=float)
         if hold.shape != (3,) or not np.all(np.isfinite(hold)):
             raise ValueError(f"hold point must be 3 finite numbers x,y,z (m, NED), got {hold}")
@@ -95,6 +97,7 @@ class FlightPlan:
         self.trajectory = trajectory
         self.climb_speed, self.land_speed = climb_speed, land_speed
         self.ground_z, self.sink, self.min_ramp = ground_z, sink, min_ramp
+        self.flare_height, self.touchdown_speed = flare_height, touchdown_speed
         self.phase = Phase.IDLE
         self._ramp: _Ramp | None = None
         self._last = Reference(position=hold.copy(), yaw=self.yaw)
@@ -122,7 +125,7 @@ class FlightPlan:
             self._set(t, Phase.LANDED)  # never took off: nothing to land
             return
         p0 = self._last.position
-        target = np.array([p0[0], p0[1], self.ground_z + self.sink])
+        target = np.array([p0[0], p0[1], max(self.ground_z - self.flare_height, p0[2])])
         self._ramp = _Ramp(t, p0, self._last.yaw, target, self._last.yaw, self.land_speed, self.min_ramp)
         self._still_since = None
         self._set(t, Phase.LAND)
@@ -137,6 +140,12 @@ class FlightPlan:
         self._flag_seen_airborne |= self.phase != Phase.IDLE and not state.landed
         if self.phase in (Phase.TAKEOFF, Phase.LAND):
             self._last = self._ramp.at(t)
+            if self.phase == Phase.LAND and self._ramp.done(t):  # the flare: slow and steady
+                t_end = self._ramp.t0 + self._ramp.T
+                z = min(self._ramp.p1[2] + self.touchdown_speed * (t - t_end), self.ground_z + self.sink)
+                v = self.touchdown_speed if z < self.ground_z + self.sink else 0.0
+                self._last = Reference(position=np.array([*self._ramp.p1[:2], z]), yaw=self._last.yaw,
+                                       velocity=np.array([0.0, 0.0, v]))
             if self.phase == Phase.TAKEOFF and self._ramp.done(t):
                 self._last = Reference(position=self.hold.copy(), yaw=self.yaw)
                 self._set(t, Phase.HOLD)

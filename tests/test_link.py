@@ -300,6 +300,26 @@ def test_nan_telemetry_never_reaches_the_state_and_every_sample_still_closes(con
     v.close()
 
 
+def test_a_resent_sample_closes_no_second_state(conn, port):
+    """The lockstep vehicle re-sends its sample when the answer is late: the controller
+    must not see the same instant twice, the answer goes out again instead."""
+    v = FakeVehicle(port)
+    tel = Telemetry(conn)
+    repeated = []
+    tel.on_repeat = repeated.append
+    v.send_sample(0)
+    v.send_sample(1)
+    v.send_sample(1)  # re-sent
+    v.send_sample(0)  # stale
+    v.send_sample(2)
+    got = []
+    while (s := tel.next_state(0.3)) is not None:
+        got.append(s.t)
+    assert got == pytest.approx([0.001, 0.003, 0.005])
+    assert repeated == [3000, 1000] and tel.repeats == 2
+    v.close()
+
+
 def test_garbage_datagrams_between_samples_do_not_stop_the_telemetry(conn, port):
     """Random datagrams and broken MAVLink 2 frames (a 0xFD start with a random
     length) between real samples: every real sample still closes a state."""
@@ -405,8 +425,13 @@ def test_flight_plan_takes_off_holds_and_lands_smoothly():
     plan.land(4.0)
     ref = plan.reference(5.0, VehicleState(position=np.array([0, 0, -1.2]), landed=False))
     assert plan.phase == Phase.LAND and -1.5 < ref.position[2] < 0 and ref.velocity[2] > 0
+    flare = []
     for t in np.arange(5.0, 20.0, 0.01):
-        plan.reference(t, VehicleState(position=np.array([0, 0, -1.0]), landed=False))
+        r = plan.reference(t, VehicleState(position=np.array([0, 0, -1.0]), landed=False))
+        if -0.29 < r.position[2] < 0.09:
+            flare.append(r.velocity[2])
+    assert flare and np.allclose(flare, 0.15)  # the last 0.3 m at the touchdown speed, whatever land_speed
+    assert r.position[2] == pytest.approx(0.1) and r.velocity[2] == 0.0  # ends 0.1 m "below ground"
     assert plan.phase == Phase.LAND  # not down yet: still landing
     plan.reference(20.0, VehicleState(position=np.array([0, 0, 0.0]), landed=True))
     assert plan.done

@@ -15,6 +15,11 @@ assembler drops bad attitude and position samples; here a bad actuator report
 is dropped and a bad IMU sample reuses the last good gyro and accelerometer
 values, so the sample still closes a state and is still answered (lockstep
 would stall otherwise). :attr:`Telemetry.dropped` counts them.
+
+Repeated samples: an IMU sample whose ``time_usec`` is not newer than the last
+one (the lockstep vehicle re-sends its sample when the answer is late) closes
+no state; ``on_repeat(time_usec)`` is called instead so the companion can send
+the same answer again.
 """
 from __future__ import annotations
 
@@ -70,6 +75,8 @@ class Telemetry:
         self.last_imu_wall: float | None = None  # time.monotonic() of the last IMU sample
         self.samples = 0  # IMU samples closed
         self.dropped = 0  # broken samples (NaN / inf) kept from the controller
+        self.repeats = 0  # IMU samples heard again (same or older time_usec)
+        self.on_repeat: Callable[[int], None] | None = None  # called with the repeated time_usec
         self.texts: deque[VehicleText] = deque(maxlen=200)
         self._gyro = np.zeros(3)
         self._accel = np.array([0.0, 0.0, -9.81])  # at rest: specific force points up (FRD)
@@ -113,7 +120,14 @@ class Telemetry:
         return math.inf if self.last_imu_wall is None else time.monotonic() - self.last_imu_wall
 
     # ---------------------------------------------------------- handlers
-    def _imu(self, m) -> VehicleState:
+    def _imu(self, m) -> VehicleState | None:
+        if self.last_time_usec is not None and m.time_usec <= self.last_time_usec:
+            # a re-sent (lockstep: our answer was late or lost) or stale sample: it closes
+            # no new state, the controller must not see the same instant twice
+            self.repeats += 1
+            if self.on_repeat is not None:
+                self.on_repeat(int(m.time_usec))
+            return None
         gyro = (m.xgyro, m.ygyro, m.zgyro)
         accel = (m.xacc, m.yacc, m.zacc)
         if _finite(*gyro, *accel):
