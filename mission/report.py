@@ -187,7 +187,8 @@ def format_table(results: Sequence[Mapping[str, Any]], markdown: bool = False) -
     for r in results:
         m = r["metrics"]
         body.append([str(r.get("label", "")), ",".join(map(str, m.get("failed_motors") or [])) or "—",
-                     _fmt(m.get("failure_time")), _fmt(m.get("survived")),
+                     "—" if m.get("failure_time") is None else f"{m['failure_time']:.3f}",
+                     _fmt(m.get("survived")),
                      _fmt(m.get("detection_latency"), "", 1000.0), _fmt(m.get("peak_deviation")),
                      _fmt(m.get("altitude_loss")), _fmt(m.get("recovery_time")),
                      _fmt(m.get("yaw_hold_deg")), _fmt(m.get("false_alarms"))])

@@ -133,3 +133,24 @@ def test_killed_companion_is_a_clear_error_and_leaves_nothing(tmp_path):
     time.sleep(0.5)
     assert not _alive(vpid), "sim-vehicle left running"
     assert not _alive(cpid)
+
+
+def test_campaign_in_process(tmp_path):
+    """Two seeded cases in process: reproducible failure times, a table, files per case."""
+    import io
+
+    from mission.campaign import draw_cases, run_campaign
+    assert draw_cases([2, 4], 2, (3.0, 5.0), 9) == draw_cases([2, 4], 2, (3.0, 5.0), 9)
+    buf = io.StringIO()
+    res = run_campaign([2, 4], 1, (2.0, 3.0), after=3.0, seed=9, out=tmp_path, airborne=True,
+                       stream=buf)
+    assert [r["motor"] for r in res] == [2, 4]
+    for r in res:
+        assert 2.0 <= r["t_f"] <= 3.0
+        assert r["metrics"]["failed_motors"] == [r["motor"]], r["metrics"]
+        assert r["metrics"]["detection_latency"] is not None
+    (cdir,) = tmp_path.glob("campaign-*")
+    data = json.loads((cdir / "campaign.json").read_text())
+    assert data["aggregate"]["cases"] == 2
+    assert "| run |" in (cdir / "campaign.md").read_text()
+    assert "survival" in buf.getvalue()
