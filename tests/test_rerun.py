@@ -85,3 +85,37 @@ def test_parse_mode():
         parse_rerun_mode("save:")
     with pytest.raises(ValueError):
         parse_rerun_mode("browser")
+
+
+def test_monitor_attaches_to_a_running_vehicle(tmp_path):
+    """`t3-mission monitor` listens as a GCS; a real sim-vehicle (real time, on the ground)
+    sends to it; the saved recording holds the vehicle pose."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from mission.runner import free_udp_port
+
+    port = free_udp_port()
+    rrd = tmp_path / "live.rrd"
+    mon = subprocess.Popen([sys.executable, "-m", "mission", "monitor", "--connect",
+                            f"udpin:127.0.0.1:{port}", "--rerun", f"save:{rrd}", "--duration", "6",
+                            "--tlog", str(tmp_path / "m.tlog")],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    veh = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--gcs", f"127.0.0.1:{port}",
+                            "--companion", f"127.0.0.1:{free_udp_port()}", "--quiet"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        out, err = mon.communicate(timeout=60)
+    finally:
+        for p in (veh, mon):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+                p.wait(timeout=10)
+    assert mon.returncode == 0, err
+    assert "disarmed" in out  # its status line
+    ents = rrd_entities(rrd)
+    assert "/world/vehicle/tp" in ents and "/plots/position/z/track" in ents
+    assert (tmp_path / "m.tlog").stat().st_size > 1000
