@@ -24,7 +24,9 @@ answer was lost and is ignored by one that already moved on); after
 ``link_timeout`` s (0.5 s) without HIGHRES_IMU the link is declared lost (log,
 STATUSTEXT) and the last safe command keeps going out at ``hold_rate`` Hz (the
 vehicle's own override timeout cuts the motors if it is really gone). When
-the vehicle's heartbeats resume, the stream rates are requested again.
+the vehicle's heartbeats resume, the stream rates are requested again. A stop
+request (Ctrl-C) while the link is lost cannot land: :meth:`run` raises
+:class:`~t3link.link.errors.LinkLostError`.
 A command that is not finite is never sent: the last one goes out instead.
 """
 from __future__ import annotations
@@ -38,7 +40,7 @@ import numpy as np
 from t3link.flight_plan import FlightPlan, Phase
 from t3link.link.actuators import ZERO_COMMAND, ActuatorSender
 from t3link.link.connection import Connection, mavlink
-from t3link.link.errors import CommandError, NoVehicleError
+from t3link.link.errors import CommandError, LinkLostError, NoVehicleError
 from t3link.link.flightlog import FlightLog
 from t3link.link.status import StatusReporter
 from t3link.link.telemetry import Telemetry, VehicleText
@@ -199,8 +201,13 @@ class Companion:
         self.status.tick_wall()
         age = self.telemetry.imu_age()
         now = time.monotonic()
-        if self._land_requested and self.plan.phase == Phase.IDLE:
-            self.plan.land(0.0)
+        if self._land_requested and self.link_lost:
+            # no telemetry, no landing: say so and leave; the vehicle's override
+            # timeout cuts its motors once the commands stop
+            self._event(self.last_state.t if self.last_state else None, "companion",
+                        "stop requested while the link is lost: cannot land, giving up")
+            raise LinkLostError("stop requested while the link to the vehicle is lost: cannot land; "
+                                "the vehicle's override timeout will cut its motors")
         if age >= self.timing.link_timeout and not self.link_lost:
             self.link_lost, self._lost_wall = True, now
             self.link_losses += 1

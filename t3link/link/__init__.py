@@ -10,7 +10,7 @@
 from t3link.link.actuators import ZERO_COMMAND, ActuatorSender, pack_controls
 from t3link.link.connection import Connection, parse_url
 from t3link.link.errors import (ArmDenied, BadUrlError, CommandDenied, CommandError, CommandTimeout,
-                                LinkError, NoVehicleError)
+                                LinkError, LinkLostError, NoVehicleError)
 from t3link.link.flightlog import FlightLog, read_flight_log
 from t3link.link.status import StatusReporter, fault_mask
 from t3link.link.telemetry import Telemetry, VehicleText
@@ -18,4 +18,4 @@ from t3link.link.telemetry import Telemetry, VehicleText
 __all__ = ["Connection", "parse_url", "Telemetry", "VehicleText", "ActuatorSender", "pack_controls",
            "ZERO_COMMAND", "StatusReporter", "fault_mask", "FlightLog", "read_flight_log",
            "LinkError", "BadUrlError", "NoVehicleError", "CommandError", "CommandDenied",
-           "CommandTimeout", "ArmDenied"]
+           "CommandTimeout", "ArmDenied", "LinkLostError"]

@@ -7,7 +7,7 @@ exit code.
 from __future__ import annotations
 
 __all__ = ["LinkError", "BadUrlError", "NoVehicleError", "CommandError", "CommandDenied",
-           "CommandTimeout", "ArmDenied"]
+           "CommandTimeout", "ArmDenied", "LinkLostError"]
 
 
 class LinkError(RuntimeError):
@@ -44,3 +44,7 @@ class CommandTimeout(CommandError, TimeoutError):
 
 class ArmDenied(CommandDenied):
     """The vehicle refused MAV_CMD_COMPONENT_ARM_DISARM (arm or disarm)."""
+
+
+class LinkLostError(LinkError):
+    """The vehicle's telemetry stopped and the companion cannot go on (e.g. asked to land)."""
