@@ -523,3 +523,34 @@ def test_companion_answers_every_sample_once_survives_a_link_loss_and_lands(tmp_
     assert samples["mode"][-1] == 1 and samples["phase"][-1] == "landed"
     assert samples["t"].size == comp.cycles and np.all(np.diff(samples["t"]) > 0)
     assert samples["thrust"][-1] == pytest.approx([0, 0, 0, 0])  # landed: motors off
+
+
+def test_stop_while_the_link_is_lost_gives_up_with_a_clear_error(port):
+    from t3link.link import LinkLostError
+    v = FakeVehicle(port, lockstep=True).start()
+    conn = Connection(f"udpin:127.0.0.1:{port}")
+    comp = Companion(conn, ConstantHover(), FlightPlan((0, 0, -1.5)), lockstep=True)
+    comp.setup(5.0)
+    err = []
+    th = threading.Thread(target=lambda: _catch(err, comp.run), daemon=True)
+    th.start()
+    while v.k < 50:
+        time.sleep(0.01)
+    v.paused.set()
+    deadline = time.monotonic() + 5
+    while not comp.link_lost and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert comp.link_lost
+    comp.request_land()
+    th.join(5)
+    v.close()
+    conn.close()
+    assert not th.is_alive() and err and isinstance(err[0], LinkLostError)
+    assert "cannot land" in str(err[0])
+
+
+def _catch(out: list, fn):
+    try:
+        fn()
+    except Exception as exc:
+        out.append(exc)
