@@ -151,3 +151,18 @@ def test_trajectory_file_errors(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(TrajectoryError, match="not valid json"):
         load_trajectory(bad)
+
+
+def test_cli_bad_and_missing_scenario(tmp_path, capsys):
+    from mission.cli import main
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\nairframe = "inverted"\nduration = 10.0\n'
+                   '[[failures]]\nmotor = 9\ntime = 5.0\n')
+    assert main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "failures[0].motor" in err and "bad.toml" in err
+    assert main(["run", str(tmp_path / "none.toml")]) == 2
+    assert "scenario not found" in capsys.readouterr().err
+    assert main(["run", "paper-flight-1", "--rerun", "browser"]) == 2
+    assert main(["list"]) == 0
+    assert "paper-flight-2" in capsys.readouterr().out
