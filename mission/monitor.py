@@ -59,13 +59,14 @@ class TelemetryState:
 class GroundStation:
     """A GCS link on ``url`` (``udpin:HOST:PORT``) logging to ``tlog`` if given.
 
-    ``on_frame`` is called with a :class:`Frame` at every attitude sample;
+    ``on_frame`` is called with a :class:`Frame` at attitude samples, at most
+    ``frame_rate`` Hz of vehicle time;
     ``on_text`` with (t, text) for each STATUSTEXT.
     """
 
     def __init__(self, url: str, tlog: str | Path | None = None, source_system: int = P.GCS_SYSID,
                  on_frame: Callable[[Frame], None] | None = None,
-                 on_text: Callable[[float, str], None] | None = None):
+                 on_text: Callable[[float, str], None] | None = None, frame_rate: float = 50.0):
         self.conn = mavutil.mavlink_connection(url, source_system=source_system,
                                                source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER)
         self.mav = self.conn.mav
@@ -75,6 +76,8 @@ class GroundStation:
         self._tlog = open(tlog, "wb") if tlog else None
         self._acks: dict[int, list] = {}
         self._next_hb = 0.0
+        self._frame_period = 1.0 / frame_rate  # s of vehicle time between frames handed on
+        self._next_frame_t = -1.0
 
     # --------------------------------------------------------------- logging
     def _log(self, msg) -> None:
@@ -150,7 +153,10 @@ class GroundStation:
         elif typ == "ATTITUDE_QUATERNION":
             st.t = max(st.t, msg.time_boot_ms / 1000.0)
             st.quaternion = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
-            if self.on_frame is not None:
+            # build frames only as often as rerun takes them: this process shares the CPU
+            # with a lockstep vehicle and companion
+            if self.on_frame is not None and st.t >= self._next_frame_t:
+                self._next_frame_t = st.t + self._frame_period
                 self.on_frame(Frame(t=msg.time_boot_ms / 1000.0, position=st.position.copy(),
                                     quaternion=st.quaternion.copy(), alpha=st.alpha.copy(),
                                     thrust=st.thrust.copy(), motor_ok=st.motor_ok.copy(),
