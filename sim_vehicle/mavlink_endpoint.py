@@ -49,6 +49,7 @@ RESEND_TIMEOUT = 0.2  # s wall, lockstep: re-send the current sample when no ans
 LAG_LIMIT = 0.25  # s wall, real time: a smaller lag is caught up (samples back to back); a larger one
                   # is reported once and the clock resynced (no burst of seconds of physics)
 NOTICE_PERIOD = 1.0  # s wall between two rate-limited STATUSTEXTs of one kind
+MAX_DATAGRAM = 1400  # bytes: a sample's packets share one datagram up to this size (fits an Ethernet MTU)
 MAX_DATAGRAMS_PER_POLL = 2000  # a flood cannot starve the sample loop and the heartbeat
 _SEVERITY = {"crash": mav.MAV_SEVERITY_ALERT, "failure": mav.MAV_SEVERITY_CRITICAL,
              "override_timeout": mav.MAV_SEVERITY_WARNING}
@@ -142,6 +143,7 @@ class VehicleEndpoint:
         self._snapshot: msgs.Snapshot | None = None
         self._sample_msgs: list = []  # the current sample's messages, for a lockstep re-send
         self._load = 0.0
+        self._batch: bytearray | None = None  # packets of the current sample, not yet sent
 
     # ---------------------------------------------------------------- params
     def _make_params(self) -> ParamTable:
@@ -179,9 +181,22 @@ class VehicleEndpoint:
 
     # ------------------------------------------------------------------ send
     def _send(self, msg, dests: Iterable[Address] | None = None) -> None:
+        """Pack with the next sequence number and send to ``dests`` (None: every link).
+        Inside a sample, messages for every link are collected into one datagram: one
+        sendto per link instead of one per message (sendto dominates the loop's cost)."""
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
+        if dests is None and self._batch is not None:
+            if len(self._batch) + len(buf) > MAX_DATAGRAM:
+                self._flush_batch()
+            self._batch += buf
+            return
         self._send_raw(buf, self.router.links() if dests is None else dests)
+
+    def _flush_batch(self) -> None:
+        if self._batch:
+            self._send_raw(bytes(self._batch), self.router.links())
+            self._batch = bytearray()
 
     def _send_raw(self, buf: bytes, dests: Iterable[Address]) -> None:
         for addr in dests:
@@ -239,16 +254,31 @@ class VehicleEndpoint:
         for mid in _PER_SAMPLE_ORDER:
             if self.streams.due(mid, s.t):
                 out.append(self._build(mid, s))
-        for m in out:
-            self._send(m)
-        self._flush_events()
-        # in lockstep the HIGHRES_IMU is the clock: sent every sample whatever its rate
-        if self.streams.due(_HIGHRES_IMU, s.t) or self.lockstep:
-            imu = msgs.build_highres_imu(s)
-            self._send(imu)
-            out.append(imu)
+        self._batch = bytearray()
+        try:
+            for m in out:
+                self._send(m)
+            self._flush_events()
+            # in lockstep the HIGHRES_IMU is the clock: sent every sample whatever its rate
+            if self.streams.due(_HIGHRES_IMU, s.t) or self.lockstep:
+                imu = msgs.build_highres_imu(s)
+                self._send(imu)
+                out.append(imu)
+            self._flush_batch()
+        finally:
+            self._batch = None
         self._sample_msgs = out
         self.samples_sent += 1
+
+    def _resend_sample(self) -> None:
+        """Lockstep: the current sample again (fresh sequence numbers), in one datagram."""
+        self._batch = bytearray()
+        try:
+            for m in self._sample_msgs:
+                self._send(m)
+            self._flush_batch()
+        finally:
+            self._batch = None
 
     def _advance(self) -> None:
         """One IMU sample of physics, applying scheduled failures at their physics step."""
@@ -548,8 +578,7 @@ class VehicleEndpoint:
                 last_sent = time.monotonic()
                 continue
             if now - last_sent >= self.resend_timeout:
-                for m in self._sample_msgs:  # packet loss (or nobody there yet): the same sample again
-                    self._send(m)
+                self._resend_sample()  # packet loss (or nobody there yet): the same sample again
                 last_sent = now
             wait = min(last_sent + self.resend_timeout, self._next_heartbeat()) - now
             self._poll(max(0.0, min(wait, 0.05)))
