@@ -13,10 +13,15 @@ controller of the :class:`t3link.types.Controller` protocol and a
    vehicle time or :meth:`request_land` (Ctrl-C / SIGTERM in the CLI): land,
    cut the motors, disarm, return.
 
-Every HIGHRES_IMU gets exactly one answer, in lockstep and in real time
-alike (a sample the vehicle re-sends gets the same answer again, and the
-controller never sees it twice) (in real time a sample that arrives late is still answered: the
-controller's filters and the detector want every sample).
+In lockstep every HIGHRES_IMU gets exactly one answer (a sample the vehicle
+re-sends gets the same answer again, and the controller never sees it twice).
+In real time the loop answers as fast as samples arrive; when it is behind
+(a command wait, a scheduling hiccup) it reads everything already received and
+the newest sample wins: the latency stays bounded, at the price of a larger
+dt for the controller at that step (``Telemetry.skipped`` counts the skipped
+samples). Measured on this loaded 2-core machine: answering a backlog one by
+one let the lag grow to 2.4 s and crashed; newest-wins kept the lag at
+p99 60 ms, but the detector then false-alarmed (see docs/companion.md).
 
 Link loss: after ``resend_after`` s of silence the last command is sent again
 (same controls, same ``time_usec``: in lockstep this unblocks a vehicle whose
@@ -151,6 +156,19 @@ class Companion:
             cmd = ZERO_COMMAND
         else:
             cmd = self.controller.update(state.t, state, ref)
+        cmd = self._send(state, cmd)
+        st = self.controller.status
+        for t_ann, text in self.controller.drain_announcements():
+            self._announce(t_ann, text, mavlink.MAV_SEVERITY_CRITICAL, source="controller")
+        self.status.tick(state.t, st)
+        if self.flightlog is not None:
+            self.flightlog.sample(state, ref, cmd, st, self.plan.phase.value)
+        self.cycles += 1
+        self.last_state = state
+        return cmd
+
+    def _send(self, state: VehicleState, cmd: ActuatorCommand) -> ActuatorCommand:
+        """Send ``cmd`` answering ``state``; a command that is not finite is replaced by the last one."""
         try:
             self.actuators.send(cmd, self.telemetry.last_time_usec)
         except ValueError as exc:
@@ -161,14 +179,6 @@ class Companion:
             self.actuators._send(self.actuators.last_controls, self.telemetry.last_time_usec)
             c = self.actuators.last_controls
             cmd = ActuatorCommand(thrust=np.array(c[0:4]), servo=np.array(c[4:6]))
-        st = self.controller.status
-        for t_ann, text in self.controller.drain_announcements():
-            self._announce(t_ann, text, mavlink.MAV_SEVERITY_CRITICAL, source="controller")
-        self.status.tick(state.t, st)
-        if self.flightlog is not None:
-            self.flightlog.sample(state, ref, cmd, st, self.plan.phase.value)
-        self.cycles += 1
-        self.last_state = state
         return cmd
 
     def close(self) -> None:
@@ -191,7 +201,8 @@ class Companion:
 
     def _next_state(self) -> VehicleState | None:
         """The next sample, running the watchdog while there is none."""
-        state = self.telemetry.next_state(self.timing.poll)
+        state = (self.telemetry.next_state(self.timing.poll) if self.lockstep
+                 else self.telemetry.latest_state(self.timing.poll))
         if state is not None:
             if self.link_lost:
                 self.link_lost = False

@@ -320,6 +320,18 @@ def test_a_resent_sample_closes_no_second_state(conn, port):
     v.close()
 
 
+def test_latest_state_lets_the_newest_sample_win(conn, port):
+    v = FakeVehicle(port)
+    tel = Telemetry(conn)
+    for k in range(3):
+        v.send_sample(k)
+    time.sleep(0.1)
+    s = tel.latest_state(1.0)
+    assert s.t == pytest.approx(0.005) and tel.last_time_usec == 5000 and tel.skipped == 2
+    assert tel.latest_state(0.1) is None
+    v.close()
+
+
 def test_garbage_datagrams_between_samples_do_not_stop_the_telemetry(conn, port):
     """Random datagrams and broken MAVLink 2 frames (a 0xFD start with a random
     length) between real samples: every real sample still closes a state."""

@@ -76,6 +76,7 @@ class Telemetry:
         self.samples = 0  # IMU samples closed
         self.dropped = 0  # broken samples (NaN / inf) kept from the controller
         self.repeats = 0  # IMU samples heard again (same or older time_usec)
+        self.skipped = 0  # states passed over by latest_state (real time, behind)
         self.on_repeat: Callable[[int], None] | None = None  # called with the repeated time_usec
         self.texts: deque[VehicleText] = deque(maxlen=200)
         self._gyro = np.zeros(3)
@@ -108,6 +109,22 @@ class Telemetry:
                     return state
             elif time.monotonic() >= deadline:
                 return None
+
+    def latest_state(self, timeout: float) -> VehicleState | None:
+        """Like :meth:`next_state`, then everything already received is read too and the
+        newest state wins (real time: a late state is worse than a skipped one).
+        :attr:`skipped` counts the states passed over."""
+        state = self.next_state(timeout)
+        if state is None:
+            return None
+        while True:
+            msg = self.conn.recv(0.0)
+            if msg is None:
+                return state
+            newer = self.feed(msg)
+            if newer is not None:
+                self.skipped += 1
+                state = newer
 
     def __iter__(self) -> Iterator[VehicleState]:
         while True:
