@@ -347,10 +347,64 @@ def test_cli_duration_log_and_scheduled_failure(mav_client, sim_vehicle, tmp_pat
     assert any("motor 3 failed" in t for t in texts)
 
 
-def test_sigterm_closes_logs_and_exits_zero(mav_client, sim_vehicle, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_closes_logs_and_exits_zero(mav_client, sim_vehicle, tmp_path, sig):
     log = tmp_path / "truth.csv"
     veh, gcs, comp = _link(mav_client, sim_vehicle, "--log", str(log))
     time.sleep(0.3)
-    assert veh.stop(signal.SIGTERM) == 0
+    assert veh.stop(sig) == 0
     rows = np.genfromtxt(log, delimiter=",", names=True)
     assert len(rows) > 10 and np.all(np.isfinite(rows["t"]))
+
+
+def _cli(*args, timeout=30):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "sim_vehicle", *args], capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def test_cli_help_has_examples():
+    r = _cli("--help")
+    assert r.returncode == 0
+    assert "examples:" in r.stdout and "--fail" in r.stdout and "--lockstep" in r.stdout
+    assert "docs/mavlink.md" in r.stdout
+
+
+@pytest.mark.parametrize("args, name", [
+    (["--fail", "motor7@3"], "--fail"),
+    (["--fail", "motor2"], "--fail"),
+    (["--gcs", "localhost"], "--gcs"),
+    (["--companion", "127.0.0.1:99999"], "--companion"),
+    (["--start", "1,2"], "--start"),
+    (["--start", "0,0,-1"], "--start"),  # in the air but not --airborne
+    (["--airborne", "--start", "0,0,0"], "--start"),
+    (["--seed", "-1"], "--seed"),
+    (["--duration", "0"], "--duration"),
+    (["--param", "SYS_FAILURE_EN"], "--param"),
+    (["--param", "NO_SUCH=1", "--duration", "0.01"], "--param"),
+    (["--frobnicate"], "--frobnicate"),
+])
+def test_cli_bad_arguments_exit_2_naming_the_argument(args, name):
+    r = _cli(*args)
+    assert r.returncode == 2, r.stderr
+    assert name in r.stderr, r.stderr
+
+
+def test_cli_missing_airframe_is_one_clear_line():
+    r = _cli("--airframe", "/nonexistent/frame.toml", "--quiet")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "/nonexistent/frame.toml" in lines[0] and "not found" in lines[0]
+
+
+def test_cli_replay_subcommand_dispatches():
+    r = _cli("replay", "--help")
+    assert r.returncode == 0 and "replay" in r.stdout
+
+
+def test_cli_param_at_start_is_applied(mav_client, sim_vehicle):
+    veh, gcs, _ = _link(mav_client, sim_vehicle, "--param", "SYS_FAILURE_EN=0", "--param", "COM_OVR_TIMEOUT=0.5")
+    assert _param_read(gcs, "SYS_FAILURE_EN").param_value == 0.0
+    assert _param_read(gcs, "COM_OVR_TIMEOUT").param_value == pytest.approx(0.5)
+    assert _command(gcs, mav.MAV_CMD_INJECT_FAILURE, 101, 1, 1) == mav.MAV_RESULT_DENIED
