@@ -151,12 +151,14 @@ def test_inject_failure_zeroes_that_motor_only(mav_client, sim_vehicle):
     _pump(comp, 0.3, _hover())
     assert _command(gcs, mav.MAV_CMD_INJECT_FAILURE, proto.FAILURE_UNIT_MOTOR, proto.FAILURE_TYPE_OFF, 2) \
         == mav.MAV_RESULT_ACCEPTED
-    got = _pump(comp, 0.15, _hover(), types={"ACTUATOR_OUTPUT_STATUS", "STATUSTEXT"})
-    aos = got["ACTUATOR_OUTPUT_STATUS"][-1]
-    thrust = aos.actuator[proto.AOS_THRUST]
-    assert thrust[1] < 0.05, thrust  # first-order spin-down, tau 20 ms: e^-7 of hover after 150 ms
-    assert min(thrust[0], thrust[2], thrust[3]) > 1.0, thrust
-    assert int(aos.actuator[proto.AOS_MOTOR_OK]) == 0b1101
+    got = _pump(comp, 0.3, _hover(), types={"ACTUATOR_OUTPUT_STATUS", "STATUSTEXT"})
+    # first-order spin-down (tau 20 ms): ~0 after 0.15 s, while the uncontrolled vehicle
+    # (no controller here) only crashes after ~0.5 s; so some sample shows 0 N next to 3 live motors
+    dead = [m for m in got["ACTUATOR_OUTPUT_STATUS"] if m.actuator[1] < 1e-3]
+    assert dead, [m.actuator[0:4] for m in got["ACTUATOR_OUTPUT_STATUS"][-3:]]
+    thrust = dead[0].actuator[proto.AOS_THRUST]
+    assert min(thrust[0], thrust[2], thrust[3]) > 0.8 * AF.hover_thrust, thrust
+    assert all(int(m.actuator[proto.AOS_MOTOR_OK]) == 0b1101 for m in dead)
     texts = [m.text for m in got.get("STATUSTEXT", [])]
     assert any("motor 2 failed" in t for t in texts), texts
     # restore: type OK brings it back
@@ -408,3 +410,43 @@ def test_cli_param_at_start_is_applied(mav_client, sim_vehicle):
     assert _param_read(gcs, "SYS_FAILURE_EN").param_value == 0.0
     assert _param_read(gcs, "COM_OVR_TIMEOUT").param_value == pytest.approx(0.5)
     assert _command(gcs, mav.MAV_CMD_INJECT_FAILURE, 101, 1, 1) == mav.MAV_RESULT_DENIED
+
+
+def test_router_rules():
+    from sim_vehicle.routing import Router
+    gcs, comp, other = ("127.0.0.1", 1), ("127.0.0.1", 2), ("127.0.0.1", 3)
+    r = Router(1, 1, [gcs, comp])
+    assert r.learn(255, 190, gcs) and r.learn(1, 191, comp)
+    assert not r.learn(1, 1, other)  # an impostor of the vehicle is refused
+    assert other not in r.links()
+    rt = r.route(comp, None, None)  # broadcast message from the companion
+    assert rt.local and rt.forward == (gcs,)
+    rt = r.route(gcs, 1, 1)  # for the vehicle alone
+    assert rt.local and rt.forward == ()
+    rt = r.route(gcs, 1, 191)  # for the companion only
+    assert not rt.local and rt.forward == (comp,)
+    rt = r.route(gcs, 1, 0)  # every component of system 1
+    assert rt.local and rt.forward == (comp,)
+    rt = r.route(comp, 7, 1)  # a system never seen: dropped
+    assert not rt.local and rt.forward == ()
+    rt = r.route(comp, 255, 0)  # the GCS system
+    assert not rt.local and rt.forward == (gcs,)
+
+
+def test_stream_schedule_is_exact_on_vehicle_time():
+    from sim_vehicle.streams import StreamTable
+    t = StreamTable(500.0)
+    t.set_interval_us(30, 1e6 / 300.0, 0.0)  # 300 Hz: not a multiple of the 2 ms sample
+    t.set_interval_us(33, 40000, 0.0)  # 25 Hz
+    n30 = n33 = 0
+    for k in range(5000):  # 10 s of samples
+        now = k * 0.002
+        n30 += t.due(30, now)
+        n33 += t.due(33, now)
+    assert n30 == 3000 and n33 == 250
+    t.set_interval_us(30, 100, 0.0)  # faster than the IMU: capped
+    assert t.rate_hz(30) == 500.0
+    t.set_interval_us(30, -1, 0.0)
+    assert not t.due(30, 100.0) and t.rate_hz(30) == 0.0
+    with pytest.raises(ValueError):
+        t.set_interval_us(30, -5, 0.0)
