@@ -31,7 +31,6 @@ __all__ = ["Snapshot", "take_snapshot", "Origin", "build_heartbeat", "build_sys_
            "build_extended_sys_state", "build_servo_output_raw", "build_autopilot_version",
            "build_statustext", "BUILDERS", "STATUSTEXT_LEN"]
 
-_ = proto
 STATUSTEXT_LEN = 50  # characters per STATUSTEXT chunk
 EARTH_RADIUS = 6_378_137.0  # m, WGS-84 equatorial; flat-earth projection around the origin
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0 release (MAVLink semver packing)

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from t3link import protocol as proto
+from t3link import protocol as proto  # noqa: F401  (MAVLINK20 before pymavlink)
 from t3link.airframe import load_airframe
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mav
@@ -26,7 +26,6 @@ from conftest import free_udp_port, wait_msg
 from sim_vehicle.mavlink_endpoint import VehicleEndpoint
 from sim_vehicle.vehicle import Vehicle
 
-_ = proto
 
 
 def _packer(sysid=255, compid=190):
