@@ -1,0 +1,104 @@
+"""Fail-safe benchmark: single motor failures from hover, every motor, random times.
+
+Runs the in-process runner (full plant, sensor noise, the companion controller
+unchanged) and reports the SPEC §7 metrics per design, side by side in one run:
+
+- ``ours``: Λ^FS on the whole-vehicle attitude θ_w = q_T − κ(α − α_fs), CoG
+  column taken as given until it can deliver (t3link defaults);
+- ``ours-imu-only``: the same without the ESC-telemetry detection channel;
+- ``paper-raw-tp``: the paper's Λ^FS on the raw TP attitude (else identical).
+
+    python bench/bench_failsafe.py [--runs-per-motor 3] [--seed 1] [--airframe inverted]
+
+Writes the table to stdout and to bench/FAILSAFE.md (dated, with the machine).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mission.inprocess import Failure, fly_and_measure
+from t3link.airframe import load_airframe
+from t3link.controller import ControllerConfig, T3Controller
+from t3link.detector import DetectorConfig
+from t3link.trajectory import Trajectory
+
+DESIGNS = {
+    "ours": ControllerConfig(),
+    "ours-imu-only": ControllerConfig(detector=DetectorConfig(use_esc=False)),
+    "paper-raw-tp": ControllerConfig(compensate_reaction=False),
+}
+GOALS = "goals: survival 100 %, latency ≤ 30 ms, peak ≤ 0.3 m, alt loss ≤ 0.15 m, recovery ≤ 3 s, yaw ≤ 5°"
+
+
+def run(design: str, af, motor: int, t_f: float, seed: int) -> dict:
+    hold = (0.0, 0.0, -1.5)
+    traj = Trajectory({"x": 0.0, "y": 0.0, "z": hold[2], "yaw": 0.0})
+    ctl = T3Controller(af, DESIGNS[design])
+    _, m = fly_and_measure(af, ctl, traj, t_f + 8.0, failures=[Failure(t_f, motor)], seed=seed,
+                           airborne_at=hold)
+    return m
+
+
+def summarise(rows: list[dict]) -> dict:
+    def vals(k):
+        return [r[k] for r in rows if r.get(k) is not None]
+    surv = [r for r in rows if r["survived"]]
+    out = {"runs": len(rows), "survival": 100.0 * len(surv) / len(rows)}
+    for k in ("detection_latency", "peak_deviation", "altitude_loss", "recovery_time", "yaw_hold_deg"):
+        v = [r[k] for r in surv if r.get(k) is not None]
+        out[k] = (float(np.median(v)), float(np.max(v))) if v else None
+    out["not_recovered"] = sum(1 for r in surv if r.get("recovery_time") is None)
+    return out
+
+
+def fmt(p, scale=1.0, unit=""):
+    return "—" if p is None else f"{p[0] * scale:.3g} / {p[1] * scale:.3g}{unit}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs-per-motor", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--airframe", default="inverted")
+    ap.add_argument("--designs", default=",".join(DESIGNS))
+    ap.add_argument("--out", default=str(Path(__file__).with_name("FAILSAFE.md")))
+    args = ap.parse_args(argv)
+    af = load_airframe(args.airframe)
+    rng = np.random.default_rng(args.seed)
+    cases = [(m, float(rng.uniform(2.0, 4.0)), int(rng.integers(1 << 30)))
+             for m in (1, 2, 3, 4) for _ in range(args.runs_per_motor)]
+    lines = [f"## {datetime.date.today().isoformat()} — {af.name}, {len(cases)} failures "
+             f"(motors 1–4 × {args.runs_per_motor}, t_f ~ U(2, 4) s, seed {args.seed})", "",
+             f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.platform()}, "
+             f"Python {platform.python_version()}. In-process runner, full plant, sensor noise on. "
+             "Cells: median / worst over the surviving runs.", "", GOALS, "",
+             "| design | survival | detection latency | peak deviation | altitude loss | recovery time | yaw hold | never settled | wall s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for design in args.designs.split(","):
+        t0 = time.perf_counter()
+        rows = [run(design, af, m, t_f, s) for m, t_f, s in cases]
+        s = summarise(rows)
+        lines.append(f"| {design} | {s['survival']:.0f} % | {fmt(s['detection_latency'], 1000, ' ms')} | "
+                     f"{fmt(s['peak_deviation'], 1, ' m')} | {fmt(s['altitude_loss'], 1, ' m')} | "
+                     f"{fmt(s['recovery_time'], 1, ' s')} | {fmt(s['yaw_hold_deg'], 1, '°')} | "
+                     f"{s['not_recovered']} | {time.perf_counter() - t0:.0f} |")
+        print(lines[-1], flush=True)
+    text = "\n".join(lines) + "\n"
+    print(text)
+    out = Path(args.out)
+    old = out.read_text() if out.exists() else "# Fail-safe benchmark (bench/bench_failsafe.py)\n\n"
+    out.write_text(old.rstrip() + "\n\n" + text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
