@@ -93,24 +93,26 @@ class Allocation:
     yielded: tuple[str, ...] = field(default_factory=tuple)  # axes scaled down by saturation
 
 
-_ROW_WEIGHTS = np.array([1.0, 1.0, 0.05, 1.0])  # yaw is the axis that yields in over-determined cases
+YAW_WEIGHT = 0.05  # row weight of yaw against 1 for roll, pitch, thrust: yaw yields when over-determined
 
 
-def _solve(A: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+def _solve(A: np.ndarray, rhs: np.ndarray, yaw_weight: float) -> np.ndarray:
     if A.shape[1] == A.shape[0]:
         return np.linalg.solve(A, rhs)
-    W = _ROW_WEIGHTS[:, None]
-    return np.linalg.lstsq(W * A, _ROW_WEIGHTS * rhs, rcond=None)[0]
+    w = np.array([1.0, 1.0, yaw_weight, 1.0])
+    return np.linalg.lstsq(w[:, None] * A, w * rhs, rcond=None)[0]
 
 
 def allocate(af: Airframe, u_d, config: Configuration, F_T: float | None = None,
-             cog_given: dict[int, float] | None = None, cog_hold=(0.0, 0.0)) -> Allocation:
+             cog_given: dict[int, float] | None = None, cog_hold=(0.0, 0.0),
+             yaw_weight: float = YAW_WEIGHT) -> Allocation:
     """Solve A(F_T) c = u_d for the columns of ``config``.
 
     ``F_T`` (N) parameterises A_aug (default: the demanded thrust u_d[3], as
     paper Eq. 20). ``cog_given`` maps CoG columns (COL_D1, COL_D2) to a known
     offset (m) that the allocator must take as it is instead of commanding it.
     CoG coordinates the configuration does not use are held at ``cog_hold``.
+    ``yaw_weight`` weighs the yaw row when the system is over-determined.
     """
     u_d = np.asarray(u_d, dtype=float)
     F_T = float(u_d[3] if F_T is None else F_T)
@@ -125,7 +127,7 @@ def allocate(af: Airframe, u_d, config: Configuration, F_T: float | None = None,
 
     def solve(u):
         rhs = u - A[:, fixed_cols] @ np.array([given[c] for c in fixed_cols]) if fixed_cols else u.copy()
-        sol = _solve(A[:, free], rhs)
+        sol = _solve(A[:, free], rhs, yaw_weight)
         c_aug = np.zeros(6)
         c_aug[COL_D1:] = cog
         for col, val in zip(free, sol):

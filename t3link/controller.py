@@ -68,8 +68,12 @@ class ControllerConfig:
     detector: DetectorConfig = DetectorConfig()
     bessel_hz: float = 40.0  # Λ_B cut-off (paper Table II)
     servo_pid: tuple[float, float, float] = (20.0, 2.0, 0.6)  # Λ_SC: N m/rad, N m/(rad s), N m s/rad
-    alpha_rate_max: float = 8.0  # rad/s, planned slew rate of α_d
+    alpha_rate_max: float = 16.0  # rad/s, planned slew rate of α_d
     cog_window: float = 0.01  # m, CoG request beyond this from the measured CoG: take the CoG as given
+    alpha_margin: float = 0.1  # rad, |α_d − α_fs| at most: a swing past α_fs only tilts the TP (κ ≈ 1)
+    dual_alpha_rate_max: float = 8.0  # rad/s, the same two limits with two motors out, where both
+    dual_alpha_margin: float = 0.3  # rad   CoG coordinates move at once and couple through cos α_p
+    yaw_weight: float = 0.05  # yaw's row weight while the CoG is taken as given (roll, pitch, thrust: 1)
     compensate_reaction: bool = True  # False: the paper's Λ^FS on the raw TP attitude (for comparison)
     yaw_torque_limit_fs: float = 0.15  # N m, yaw demand in fail-safe flight (yaw acts through the CoG)
 
@@ -174,7 +178,7 @@ class T3Controller:
             given[c] = float(d_meas[c - COL_D1])
         if w <= 0.0:
             return free
-        held = allocate(af, u_d, self.configuration, F_T=F_T_a, cog_given=given)
+        held = allocate(af, u_d, self.configuration, F_T=F_T_a, cog_given=given, yaw_weight=self.cfg.yaw_weight)
         # the CoG still goes where the free solution wants it; only the rotors use what is there
         held.thrust = w * held.thrust + (1 - w) * free.thrust
         held.cog = free.cog
@@ -205,6 +209,8 @@ class T3Controller:
                 axis = AXIS_OF_COLUMN[col]
                 att_d = view_before.euler  # bumpless: continue from the torque it was giving
                 self.attitude.switch(axis, True, self._whole_vehicle_view(state), att_d, self._tau_d[axis])
+        if config.mode == 3:
+            self.attitude.use_dual_gains()
         self.status = ControllerStatus(config.mode, tuple(sorted(faulty)), t)
         names = {1: "Mode 1 (roll through the CoG)", 2: "Mode 2 (pitch through the CoG)",
                  3: "dual-failure mode (roll and pitch through the CoG)"}
@@ -216,12 +222,15 @@ class T3Controller:
         thrust_torque = np.array([l * (F[1] - F[3]), l * (F[0] - F[2])])  # on the TP, roll / pitch
         alpha_block1 = alpha_for_cog(self.af, cog_d[0], cog_d[1], limit=self.af.servo.joint_limit)
         out = np.zeros(2)
-        step = self.cfg.alpha_rate_max * dt
+        dual = self.configuration.mode == 3
+        step = (self.cfg.dual_alpha_rate_max if dual else self.cfg.alpha_rate_max) * dt
+        margin = self.cfg.dual_alpha_margin if dual else self.cfg.alpha_margin
         for ji, j in enumerate(self.joints):
             if j.phase == "hold":
                 alpha_d, ff = 0.0, 0.0
             else:
-                j.alpha_d += float(np.clip(alpha_block1[ji] - j.alpha_d, -step, step))
+                want = float(np.clip(alpha_block1[ji], j.target - margin, j.target + margin))
+                j.alpha_d += float(np.clip(want - j.alpha_d, -step, step))
                 alpha_d, ff = j.bessel(j.alpha_d), -thrust_torque[ji]
             self.last_alpha_d[ji] = alpha_d
             out[ji] = j.servo(alpha_d, state.alpha[ji], state.alpha_rate[ji], 0.0, ff)

@@ -54,7 +54,8 @@ class Gains:
     # attitude: angular acceleration per rad, per rad·s, per rad/s; times inertia gives torque
     att: tuple[float, float, float] = (225.0, 60.0, 24.0)
     yaw: tuple[float, float, float] = (25.0, 4.0, 9.0)
-    att_fs: tuple[float, float, float] = (64.0, 8.0, 14.0)  # crippled channel (through the CoG)
+    att_fs: tuple[float, float, float] = (144.0, 12.0, 22.0)  # crippled channel (through the CoG)
+    att_dual: tuple[float, float, float] = (64.0, 4.0, 26.0)  # both channels through the CoG (two motors out)
     yaw_fs: tuple[float, float, float] = (6.0, 0.5, 4.5)  # yaw in fail-safe flight (through the CoG too)
 
 
@@ -129,6 +130,12 @@ class AttitudeController:
             pid = self.failsafe[i] if i in self.crippled else self.nominal[i]
             tau[i] = self.J[i] * pid(e[i], er[i], dt)
         return tau
+
+    def use_dual_gains(self) -> None:
+        """Two motors out: both crippled channels share the CoG and fly softer (integrators kept)."""
+        for i in (0, 1):
+            pid = self.failsafe[i]
+            pid.kp, pid.ki, pid.kd = self.g.att_dual
 
     def switch(self, channel: int, failsafe: bool, state: VehicleState, att_d: np.ndarray,
                tau_now: float) -> None:
