@@ -28,6 +28,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from t3link.rotations import wrap_pi as wrap_angle  # re-exported for report.py and tests
 from t3link.trajectory import Trajectory
 
 __all__ = ["ModeSwitch", "load_truth", "load_events", "compute_metrics", "wrap_angle",
@@ -46,11 +47,6 @@ class ModeSwitch:
     t: float
     mode: int
     faulty: tuple[int, ...] = ()
-
-
-def wrap_angle(a):
-    """Wrap to (−π, π] (rad); works on arrays."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
 
 
 def load_truth(path: str | Path) -> dict[str, np.ndarray]:

@@ -38,6 +38,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from t3link.airframe import Airframe
+from t3link.rotations import euler_to_quat, quat_to_euler
 
 __all__ = ["Frame", "RerunTelemetry", "blueprint", "parse_rerun_mode", "frames_from_truth",
            "ENTITY_PATHS", "TIMELINE"]
@@ -70,23 +71,6 @@ class Frame:
     motor_ok: np.ndarray = field(default_factory=lambda: np.ones(4, dtype=bool))
     reference: np.ndarray | None = None  # x, y, z (m), yaw (rad)
     mode: int | None = None  # companion mode (0 nominal)
-
-
-def _quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """w, x, y, z of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-
-
-def _euler_from_quat(q: np.ndarray) -> tuple[float, float, float]:
-    w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 def _rot_x(a: float) -> np.ndarray:
@@ -270,7 +254,7 @@ class RerunTelemetry:
         cog = (self.af.m_F * fp + m_c * np.array([0.0, 0.0, self.af.d_T])) / (self.af.m_T + self.af.m_F + m_c)
         rec.log("world/vehicle/tp/cog", rr.Points3D([cog], radii=0.02, colors=[(250, 0, 250)],
                                                     labels=["CoG"], show_labels=False))
-        roll, pitch, yaw = _euler_from_quat(q)
+        roll, pitch, yaw = quat_to_euler(q)
         deg = 180.0 / math.pi
         ref = f.reference
         if ref is not None:
@@ -330,7 +314,7 @@ def frames_from_truth(truth: Mapping[str, np.ndarray], traj=None,
         yield Frame(
             t=float(t[i]),
             position=np.array([truth["x"][i], truth["y"][i], truth["z"][i]]),
-            quaternion=_quat_from_euler(truth["roll"][i], truth["pitch"][i], truth["yaw"][i]),
+            quaternion=euler_to_quat(truth["roll"][i], truth["pitch"][i], truth["yaw"][i]),
             alpha=np.array([truth["alpha_r"][i], truth["alpha_p"][i]]),
             thrust=np.array([truth[f"F{j}"][i] for j in range(1, 5)]),
             motor_ok=np.array([(ok_col[i] >> j) & 1 == 1 for j in range(4)]),

@@ -31,6 +31,7 @@ import numpy as np
 from numba import njit
 
 from t3link.airframe import G, Airframe
+from t3link.rotations import euler_to_quat  # noqa: F401  (part of this module's API)
 
 __all__ = [
     "NX", "params_from_airframe", "derivative", "rk4_step", "rk4_steps", "rest_state",
@@ -492,10 +493,3 @@ def quat_to_euler(q):
     return np.array([roll, pitch, yaw])
 
 
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Unit quaternion w,x,y,z of R = R_z(yaw) R_y(pitch) R_x(roll)."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])

@@ -19,14 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from t3link.airframe import G, Airframe
+from t3link.rotations import quat_to_rot, wrap_pi
 from t3link.types import Reference, VehicleState
 
-__all__ = ["PID", "Gains", "PositionController", "AttitudeController", "wrap_pi"]
-
-
-def wrap_pi(a: float) -> float:
-    """Angle wrapped to (−π, π]."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
+__all__ = ["PID", "Gains", "PositionController", "AttitudeController"]
 
 
 class PID:
@@ -90,22 +86,13 @@ class PositionController:
         xb = np.cross(yb, zb)
         pitch = math.asin(max(-1.0, min(1.0, -xb[2])))
         roll = math.atan2(yb[2], zb[2])
-        R_T = _rot_of(state.quaternion)
+        R_T = quat_to_rot(state.quaternion)
         thrust = float(-(f @ R_T[:, 2]))  # the component the current attitude can deliver
         return np.array([roll, pitch, yaw]), max(thrust, 0.0)
 
     def seed_hover(self, state: VehicleState) -> None:
         for p in self.pid:
             p.integral = 0.0
-
-
-def _rot_of(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 class AttitudeController:

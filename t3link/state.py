@@ -13,18 +13,10 @@ from dataclasses import replace
 
 import numpy as np
 
+from t3link.rotations import quat_to_euler
 from t3link.types import VehicleState
 
 __all__ = ["StateAssembler", "quat_to_euler"]
-
-
-def quat_to_euler(q: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw (rad) of a unit quaternion w,x,y,z (R = Rz Ry Rx)."""
-    w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
 
 
 class StateAssembler:
