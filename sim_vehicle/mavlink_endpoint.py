@@ -22,7 +22,9 @@ of the next valid datagram.
 from __future__ import annotations
 
 import copy
+import gc
 import math
+import os
 import select
 import socket
 import time
@@ -39,15 +41,16 @@ from sim_vehicle.routing import Router
 from sim_vehicle.streams import StreamTable, UnknownStream
 
 __all__ = ["VehicleEndpoint", "ScheduledFailure", "parse_address", "RESEND_TIMEOUT",
-           "LAG_LIMIT", "DEFAULT_GCS", "DEFAULT_COMPANION", "DEFAULT_BIND"]
+           "LAG_LIMIT", "CATCH_UP", "raise_priority", "DEFAULT_GCS", "DEFAULT_COMPANION", "DEFAULT_BIND"]
 
 Address = tuple[str, int]
 DEFAULT_GCS: Address = ("127.0.0.1", 14550)
 DEFAULT_COMPANION: Address = ("127.0.0.1", 14540)
 DEFAULT_BIND: Address = ("0.0.0.0", 0)  # ephemeral: clients listen (udpin) and learn our port
 RESEND_TIMEOUT = 0.2  # s wall, lockstep: re-send the current sample when no answer came
-LAG_LIMIT = 0.25  # s wall, real time: a smaller lag is caught up (samples back to back); a larger one
-                  # is reported once and the clock resynced (no burst of seconds of physics)
+LAG_LIMIT = 0.25  # s wall, real time: a lag this large is reported (once) by STATUSTEXT
+CATCH_UP = 1.0  # samples, real time: a lag up to this many sample periods is caught up (the grid holds);
+                # a larger one moves the grid (vehicle time pauses; no burst of back-to-back samples)
 NOTICE_PERIOD = 1.0  # s wall between two rate-limited STATUSTEXTs of one kind
 MAX_DATAGRAM = 1400  # bytes: a sample's packets share one datagram up to this size (fits an Ethernet MTU)
 MAX_DATAGRAMS_PER_POLL = 2000  # a flood cannot starve the sample loop and the heartbeat
@@ -56,6 +59,19 @@ _SEVERITY = {"crash": mav.MAV_SEVERITY_ALERT, "failure": mav.MAV_SEVERITY_CRITIC
 _PER_SAMPLE_ORDER = (31, 30, 375, 32, 33, 36, 1, 245)  # then STATUSTEXT, then HIGHRES_IMU (105)
 _HIGHRES_IMU = 105
 _AUTOPILOT_VERSION = 148
+
+
+def raise_priority(niceness: int = -10) -> bool:
+    """Real time: lower this process's nice value (Linux: root or CAP_SYS_NICE); False if refused.
+
+    Why: on a loaded 2-core machine the vehicle loop was preempted by other jobs for tens of
+    ms (samples late, then a burst); a lower nice value makes the scheduler wake it on time
+    while it still yields the CPU between samples (it sleeps in select most of the time)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+        return True
+    except (OSError, AttributeError):
+        return False
 
 
 @dataclass(frozen=True)
@@ -94,8 +110,9 @@ class VehicleEndpoint:
                  bind: Address = DEFAULT_BIND, lockstep: bool = False,
                  origin: msgs.Origin = msgs.Origin(), failures: Iterable[ScheduledFailure] = (),
                  truth_log=None, say: Callable[[str], None] | None = None,
-                 resend_timeout: float = RESEND_TIMEOUT):
+                 resend_timeout: float = RESEND_TIMEOUT, priority: bool = True):
         self.vehicle = vehicle
+        self.priority = priority  # real time: ask for a lower nice value (raise_priority)
         self.lockstep = lockstep
         self.origin = origin
         self.truth_log = truth_log
@@ -137,6 +154,8 @@ class VehicleEndpoint:
         self._chunk_id = 0
         self._notice_t: dict[str, float] = {}
         self._lag_reported = False
+        self.resyncs = 0  # real time: times the sample grid was moved (the loop was late)
+        self.time_lost = 0.0  # s wall by which the vehicle clock fell behind the wall clock
         self._answer_pending = False
         self._sample_index = 0
         self._mocap = None
@@ -542,7 +561,21 @@ class VehicleEndpoint:
         msgs.take_snapshot(twin)
 
     def _run_realtime(self, duration: float | None) -> None:
+        """One sample per ``sample_dt`` on a steady wall-clock grid; overrides are applied as
+        they arrive, so each sample steps with the newest command.
+
+        A late loop (a preempted process) catches up at most :data:`CATCH_UP` samples; beyond
+        that the grid moves and vehicle time pauses for the lost wall time. Catching up a long
+        lag would send a burst of samples back to back and step the physics for the whole lag
+        on one stale command: open loop, and a companion that answers only the newest sample
+        sees a gap. Pausing keeps vehicle-time sample spacing at ``sample_dt`` and bounds the
+        vehicle-time age of every command by the companion's own latency."""
         dt = self.sample_dt
+        if self.priority and not raise_priority() and self.say is not None:
+            self.say("real time: could not lower the nice value (no permission); "
+                     "expect late samples on a loaded machine")
+        gc.collect()
+        gc.freeze()  # a full collection of the loaded modules' objects was a pause of tens of ms
         next_wall = time.monotonic()
         while not self._done(duration):
             next_wall += dt
@@ -556,12 +589,14 @@ class VehicleEndpoint:
                 self._poll(min(rem, 0.05))
             busy_start = time.monotonic()
             lag = busy_start - next_wall
-            if lag > LAG_LIMIT:
-                if not self._lag_reported:
+            if lag > CATCH_UP * dt:
+                if lag > LAG_LIMIT and not self._lag_reported:
                     self._lag_reported = True
                     self.statustext(f"real-time loop {lag * 1e3:.0f} ms behind the wall clock; "
                                     "resyncing (physics slower than real time)", mav.MAV_SEVERITY_WARNING)
-                next_wall = busy_start  # keep going from now instead of bursting to catch up
+                self.resyncs += 1
+                self.time_lost += lag
+                next_wall = busy_start  # vehicle time pauses instead of bursting to catch up
             self._advance()
             self._take_sample()
             self._load += 0.02 * ((time.monotonic() - busy_start) / dt - self._load)

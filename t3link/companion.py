@@ -36,7 +36,9 @@ A command that is not finite is never sent: the last one goes out instead.
 """
 from __future__ import annotations
 
+import gc
 import logging
+import os
 import time
 from dataclasses import dataclass
 
@@ -51,7 +53,7 @@ from t3link.link.status import StatusReporter
 from t3link.link.telemetry import Telemetry, VehicleText
 from t3link.types import ActuatorCommand, Controller, VehicleState
 
-__all__ = ["Companion", "LinkTiming", "stream_rates"]
+__all__ = ["Companion", "CycleTiming", "LinkTiming", "raise_priority", "stream_rates"]
 
 log = logging.getLogger("t3link.companion")
 
@@ -63,6 +65,38 @@ class LinkTiming:
     resend_after: float = 0.1  # s of silence before the last command is sent again
     hold_rate: float = 50.0  # Hz, repeat rate of the last command while the link is down
     poll: float = 0.02  # s, longest wait for telemetry before the watchdog looks again
+
+
+REALTIME_NICENESS = -10  # nice value the loop asks for in real time (see Companion.run)
+
+
+def raise_priority(niceness: int = REALTIME_NICENESS) -> bool:
+    """Lower this process's nice value (Linux: root or CAP_SYS_NICE); False if refused."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
+@dataclass
+class CycleTiming:
+    """One cycle's timing, µs of ``time.perf_counter`` (in the log as ``cyc``, same order).
+
+    ``rx``: reading and parsing telemetry since the previous cycle (skipped samples
+    included); ``update``: ``controller.update``; ``send``: packing and sending the
+    override; ``latency``: from reading the answered sample's datagram to the
+    override's ``sendto`` returning; ``log``: writing the previous cycle's log line;
+    ``skipped``: samples passed over since the previous cycle (newest wins)."""
+    rx: float = 0.0
+    update: float = 0.0
+    send: float = 0.0
+    latency: float = 0.0
+    log: float = 0.0
+    skipped: int = 0
+
+    def as_list(self) -> list[float]:
+        return [self.rx, self.update, self.send, self.latency, self.log, float(self.skipped)]
 
 
 def stream_rates(imu_rate: float = 500.0, mocap_rate: float = 100.0) -> dict[int, float]:
@@ -83,13 +117,14 @@ class Companion:
 
     def __init__(self, conn: Connection, controller: Controller, plan: FlightPlan, *,
                  lockstep: bool = False, log_path=None, rates: dict[int, float] | None = None,
-                 timing: LinkTiming = LinkTiming()):
+                 timing: LinkTiming = LinkTiming(), priority: bool = True):
         self.conn = conn
         self.controller = controller
         self.plan = plan
         self.lockstep = lockstep
         self.rates = stream_rates() if rates is None else rates
         self.timing = timing
+        self.priority = priority  # real time: ask for a lower nice value (raise_priority)
         self.telemetry = Telemetry(conn, on_text=self._vehicle_text)
         self.actuators = ActuatorSender(conn)
         self.telemetry.on_repeat = self._on_repeat
@@ -100,6 +135,10 @@ class Companion:
         self.bad_commands = 0
         self.cycles = 0
         self.last_state: VehicleState | None = None
+        self.timing_last = CycleTiming()  # the last cycle's timing (also in the log)
+        self._rx_mark = 0.0
+        self._skip_mark = 0
+        self._log_us = 0.0
         self._land_requested = False
         self._lost_wall = 0.0
         self._last_resend = 0.0
@@ -126,6 +165,19 @@ class Companion:
 
     def run(self, duration: float | None = None, *, arm_timeout: float = 10.0) -> None:
         """Arm, take off, hold, land after ``duration`` s (vehicle time) or on request, disarm."""
+        if not self.lockstep and self.priority:
+            # real time on a shared machine: at nice 0 other jobs preempted the loop mid-cycle
+            # (controller.update p99 9 ms instead of 0.35 ms; docs/companion.md); the loop
+            # sleeps in select between samples, so a lower nice value costs others little
+            if raise_priority():
+                log.info("real time: nice %d", REALTIME_NICENESS)
+            else:
+                log.warning("real time: could not lower the nice value (no permission); "
+                            "expect late cycles on a loaded machine")
+        # everything built so far lives for the whole flight: move it out of the collector's
+        # reach, or one full collection scans it all in the loop (65 ms measured in real time)
+        gc.collect()
+        gc.freeze()
         first = self._first_state(arm_timeout)
         if self._land_requested:
             self._event(first.t, "companion", "stop requested before take-off: not arming")
@@ -151,18 +203,29 @@ class Companion:
 
     def cycle(self, state: VehicleState) -> ActuatorCommand:
         """One sample: reference, controller, send, announcements, status, log."""
+        t0 = time.perf_counter()
         ref = self.plan.reference(state.t, state)
         if self.plan.phase in (Phase.IDLE, Phase.LANDED):
             cmd = ZERO_COMMAND
         else:
             cmd = self.controller.update(state.t, state, ref)
+        t1 = time.perf_counter()
         cmd = self._send(state, cmd)
+        t2 = time.perf_counter()
+        # the command is out: everything below is off the sample-to-command path
+        rx, sk = self.conn.rx_time, self.telemetry.skipped
+        tm = CycleTiming(rx=(rx - self._rx_mark) * 1e6, update=(t1 - t0) * 1e6, send=(t2 - t1) * 1e6,
+                         latency=(t2 - self.telemetry.last_imu_perf) * 1e6, log=self._log_us,
+                         skipped=sk - self._skip_mark)
+        self._rx_mark, self._skip_mark, self.timing_last = rx, sk, tm
         st = self.controller.status
         for t_ann, text in self.controller.drain_announcements():
             self._announce(t_ann, text, mavlink.MAV_SEVERITY_CRITICAL, source="controller")
         self.status.tick(state.t, st)
         if self.flightlog is not None:
-            self.flightlog.sample(state, ref, cmd, st, self.plan.phase.value)
+            t3 = time.perf_counter()
+            self.flightlog.sample(state, ref, cmd, st, self.plan.phase.value, tm.as_list())
+            self._log_us = (time.perf_counter() - t3) * 1e6
         self.cycles += 1
         self.last_state = state
         return cmd

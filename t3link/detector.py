@@ -72,14 +72,39 @@ class FaultyMotorDetector:
         self.inertia = np.asarray(inertia, float)  # roll, pitch, yaw inertia about the CoG, kg m²
         self.beta = beta_threshold(af, cfg.gamma)
         self.kappa = np.asarray(kappa, float)  # TP share of a servo swing, roll / pitch joint
-        self._a_gyro = 1.0 - math.exp(-2 * math.pi * cfg.gyro_cutoff_hz * dt)
-        self._a_acc = 1.0 - math.exp(-2 * math.pi * cfg.accel_cutoff_hz * dt)
-        self._a_rotor = 1.0 - math.exp(-dt / af.rotor.tau)
+        self._set_step(dt)
         self.faulty: set[int] = set()
         self.detections: list[tuple[float, int, str]] = []  # (t, motor, channel)
         self.reset_filters()
 
+    def _set_step(self, h: float) -> None:
+        """Filter and rotor-model coefficients for a step of ``h`` s (exact discretisation of
+        the first-order lags, so a skipped or late sample is one longer step, not a wrong one)."""
+        cfg = self.cfg
+        self._h = h
+        self._a_gyro = 1.0 - math.exp(-2 * math.pi * cfg.gyro_cutoff_hz * h)
+        self._a_acc = 1.0 - math.exp(-2 * math.pi * cfg.accel_cutoff_hz * h)
+        self._a_rotor = 1.0 - math.exp(-h / self.af.rotor.tau)
+
+    def _step_from(self, t: float) -> float:
+        """The real spacing (s) since the previous sample, from the samples' own timestamps.
+
+        In real time the companion skips samples when it is behind (newest wins) and samples
+        arrive late: the nominal ``dt`` would scale the gyro difference by the number of
+        skipped samples (a 30 ms gap read as 2 ms is a 15× too large acceleration: a false
+        alarm). The first sample, and a timestamp that does not advance, use ``dt``."""
+        # rounded to 0.1 µs: vehicle times are whole µs, so a regular 2 ms grid gives exactly
+        # the nominal coefficients (lockstep runs stay bit-identical to a fixed-dt detector)
+        h = self.dt if self._t_prev is None else round(t - self._t_prev, 7)
+        self._t_prev = t
+        if not h > 0.0 or not math.isfinite(h):
+            h = self.dt
+        if h != self._h:
+            self._set_step(h)
+        return h
+
     def reset_filters(self) -> None:
+        self._t_prev: float | None = None
         self._w = None
         self.qdd = np.zeros(2)  # filtered angular acceleration, rad/s²
         self.residual = np.zeros(2)
@@ -102,6 +127,7 @@ class FaultyMotorDetector:
         twice β and twice the confirmation there.
         """
         cfg = self.cfg
+        h = self._step_from(t)
         if self._model_F is None:
             self._model_F = np.array(commanded_F, float)
         self._model_F += (np.asarray(commanded_F, float) - self._model_F) * self._a_rotor
@@ -111,7 +137,7 @@ class FaultyMotorDetector:
             self._w_prev = w.copy()
         self._w_prev = self._w.copy()
         self._w += (w - self._w) * self._a_gyro
-        raw = (self._w - self._w_prev) / self.dt
+        raw = (self._w - self._w_prev) / h
         self.qdd += (raw - self.qdd) * self._a_acc
         F = self._model_F
         l = self.af.l

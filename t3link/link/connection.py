@@ -98,6 +98,9 @@ class Connection:
             except OSError:
                 pass
         self.bad_packets = 0  # datagrams or bytes that did not parse (CRC, garbage)
+        self.rx_time = 0.0  # s of CPU spent reading and parsing (perf_counter), for cycle timing
+        self.rx_perf = 0.0  # time.perf_counter() when the last datagram was read
+        self._udp_server = self._datagrams and bool(getattr(self.master, "udp_server", False))
         self.last_vehicle_heartbeat: float | None = None  # wall s (time.monotonic)
         self.vehicle_armed: bool | None = None  # from the vehicle's last heartbeat
 
@@ -113,9 +116,30 @@ class Connection:
         except OSError:
             pass
 
+    def _recv_raw(self):
+        """One datagram (or chunk of a stream), b"" if none is waiting.
+
+        ``udpin``: straight ``recvfrom`` on the socket, keeping mavutil's client
+        bookkeeping (its ``write`` answers the addresses in ``clients``) but not
+        its other per-call work; the companion reads ~1000 datagrams/s."""
+        if not self._udp_server:
+            return self.master.recv()
+        m = self.master
+        try:
+            data, addr = m.port.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:
+            return b""  # e.g. ECONNREFUSED queued by an ICMP error: nothing to read
+        if addr not in m.clients:
+            m.clients.add(addr)
+        m.clients_last_alive[addr] = time.time()
+        return data
+
     def _read_socket(self, timeout: float) -> list:
         """Parse whatever one read returns; wait up to ``timeout`` s for it."""
-        data = self.master.recv()
+        t0 = time.perf_counter()
+        data = self._recv_raw()
         if not data:
             if timeout > 0:
                 try:
@@ -124,9 +148,18 @@ class Connection:
                     return []
                 if not ready:
                     return []
-                data = self.master.recv()
+                t0 = time.perf_counter()
+                data = self._recv_raw()
             if not data:
                 return []
+        self.rx_perf = t0
+        try:
+            return self._parse(data)
+        finally:
+            self.rx_time += time.perf_counter() - t0
+
+    def _parse(self, data) -> list:
+        """The messages of one read (bad ones counted and dropped)."""
         if isinstance(data, str):
             data = data.encode("latin-1")
         mav = self.mav

@@ -5,9 +5,15 @@ Two kinds of line, both with ``t`` = vehicle time (s) and ``wall`` = Unix time (
 ``{"kind": "sample", "t", "wall", "phase", "mode", "faulty",
    "pos" [m NED], "vel" [m/s], "euler" [rad roll, pitch, yaw], "gyro" [rad/s],
    "alpha" [rad α_r, α_p], "ref_pos" [m], "ref_yaw" [rad], "ref_vel" [m/s],
-   "thrust" [fraction of F_max, motors 1..4], "servo" [fraction of the torque limit τ_r, τ_p]}``
+   "thrust" [fraction of F_max, motors 1..4], "servo" [fraction of the torque limit τ_r, τ_p],
+   "cyc" [µs: rx, update, send, latency, previous log; then skipped samples]}``
    — one per answered IMU sample: the state the controller saw, the reference
-   it was given and the command that went out;
+   it was given and the command that went out; ``cyc`` is the companion's
+   cycle timing (:class:`t3link.companion.CycleTiming`): CPU time reading and
+   parsing telemetry since the last cycle, ``controller.update``, packing and
+   sending the override, the latency from reading the sample's datagram to the
+   override's ``sendto`` returning, the time the previous line took to write,
+   and how many newer samples replaced older ones (real time, behind);
 
 ``{"kind": "event", "t", "wall", "source", "text"}`` — ``source`` is
    ``controller`` (a mode switch, as announced by STATUSTEXT), ``companion``
@@ -45,13 +51,15 @@ class FlightLog:
         self._f = open(self.path, "w", encoding="utf-8", buffering=1 << 16)
 
     def sample(self, state: VehicleState, ref: Reference, cmd: ActuatorCommand,
-               status: ControllerStatus, phase: str) -> None:
+               status: ControllerStatus, phase: str, cyc=None) -> None:
         row = {"kind": "sample", "t": round(state.t, 6), "wall": round(time.time(), 4),
                "phase": phase, "mode": int(status.mode), "faulty": list(status.faulty),
                "pos": _r(state.position), "vel": _r(state.velocity), "euler": _r(state.euler),
                "gyro": _r(state.gyro), "alpha": _r(state.alpha), "ref_pos": _r(ref.position),
                "ref_yaw": round(float(ref.yaw), 6), "ref_vel": _r(ref.velocity),
                "thrust": _r(cmd.thrust), "servo": _r(cmd.servo)}
+        if cyc is not None:
+            row["cyc"] = [round(float(v), 1) for v in cyc]
         self._f.write(json.dumps(row, separators=(",", ":")) + "\n")
 
     def event(self, t: float | None, source: str, text: str) -> None:
@@ -90,4 +98,6 @@ def read_flight_log(path: str | Path) -> tuple[dict[str, np.ndarray], list[dict]
         samples["phase"] = np.array([r["phase"] for r in rows])
         for k in _VECTORS:
             samples[k] = np.array([r[k] for r in rows], dtype=float)
+        if all("cyc" in r for r in rows):
+            samples["cyc"] = np.array([r["cyc"] for r in rows], dtype=float)
     return samples, events

@@ -73,6 +73,7 @@ class Telemetry:
         self.on_text = on_text
         self.last_time_usec: int | None = None
         self.last_imu_wall: float | None = None  # time.monotonic() of the last IMU sample
+        self.last_imu_perf = 0.0  # time.perf_counter() when the last IMU sample's datagram was read
         self.samples = 0  # IMU samples closed
         self.dropped = 0  # broken samples (NaN / inf) kept from the controller
         self.repeats = 0  # IMU samples heard again (same or older time_usec)
@@ -154,6 +155,7 @@ class Telemetry:
             self._drop("HIGHRES_IMU")
         self.last_time_usec = int(m.time_usec)
         self.last_imu_wall = time.monotonic()
+        self.last_imu_perf = self.conn.rx_perf
         self.samples += 1
         return self.assembler.on_imu(m.time_usec * 1e-6, self._gyro, self._accel)
 
