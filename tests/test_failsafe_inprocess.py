@@ -25,6 +25,8 @@ def test_hover_holds_within_2cm(inverted):
     assert not res.crashed
     assert err[res.column("t") > 1.0].max() < 0.02
     assert m["false_alarms"] == 0
+    # nominal flight: the servos hold α = 0 (the CoG stays on the thrust axis)
+    assert np.abs(res.trace[:, 7:9]).max() < 0.02
 
 
 @pytest.mark.parametrize("motor", [1, 2, 3, 4])
@@ -39,6 +41,14 @@ def test_each_single_failure_is_survived_and_recovers(inverted, motor):
     assert m["detection_latency"] is not None and m["detection_latency"] < 0.03
     assert m["recovery_time"] is not None and m["recovery_time"] < 10.0  # the paper's result
     assert m["false_alarms"] == 0
+    # fail-safe flight: the CoG coordinate in use sits at its equilibrium, the other is held at 0
+    used = 0 if motor in (2, 4) else 1
+    alpha_fs = ctl.joints[used].target
+    tail = res.column("t") > res.column("t")[-1] - 1.0
+    alpha = res.trace[tail, 7:9]
+    assert abs(alpha_fs) == pytest.approx(0.53, abs=0.01)
+    assert np.abs(alpha[:, used] - alpha_fs).max() < 0.05
+    assert np.abs(alpha[:, 1 - used]).max() < 0.03
 
 
 def test_upright_survives_motor_2(inverted):
