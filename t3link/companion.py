@@ -19,9 +19,13 @@ In real time the loop answers as fast as samples arrive; when it is behind
 (a command wait, a scheduling hiccup) it reads everything already received and
 the newest sample wins: the latency stays bounded, at the price of a larger
 dt for the controller at that step (``Telemetry.skipped`` counts the skipped
-samples). Measured on this loaded 2-core machine: answering a backlog one by
-one let the lag grow to 2.4 s and crashed; newest-wins kept the lag at
-p99 60 ms, but the detector then false-alarmed (see docs/companion.md).
+samples; the detector steps on the samples' real spacing). Measured on this
+loaded 2-core machine: answering a backlog one by one let the lag grow to
+2.4 s and crashed; newest-wins plus the fixes in docs/companion.md ("Why real
+time used to fail") fly: latency p99 5.5 ms, no false alarm. In real time the
+loop asks for nice −10; in both modes it freezes the GC's view of everything
+built before the loop. Each cycle's timing is :attr:`timing_last`
+(:class:`CycleTiming`, also the log's ``cyc``).
 
 Link loss: after ``resend_after`` s of silence the last command is sent again
 (same controls, same ``time_usec``: in lockstep this unblocks a vehicle whose
