@@ -101,7 +101,7 @@ class T3Controller:
         self.detector = FaultyMotorDetector(af, self.J, self.dt, config.detector, kappa)
         self.configuration: Configuration = configuration_for(())
         kp, ki, kd = config.servo_pid
-        self.joints = [_Joint(servo=ServoController(kp, ki, kd, self.dt),
+        self.joints = [_Joint(servo=ServoController(kp, ki, kd),
                               bessel=BesselFilter(config.bessel_hz, config.rate_hz)) for _ in range(2)]
         self.status = ControllerStatus()
         self._announce: list[tuple[float, str]] = []
@@ -222,6 +222,7 @@ class T3Controller:
         thrust_torque = np.array([l * (F[1] - F[3]), l * (F[0] - F[2])])  # on the TP, roll / pitch
         alpha_block1 = alpha_for_cog(self.af, cog_d[0], cog_d[1], limit=self.af.servo.joint_limit)
         out = np.zeros(2)
+        bessel_steps = max(1, int(round(dt * self.cfg.rate_hz)))  # samples since the last call
         dual = self.configuration.mode == 3
         step = (self.cfg.dual_alpha_rate_max if dual else self.cfg.alpha_rate_max) * dt
         margin = self.cfg.dual_alpha_margin if dual else self.cfg.alpha_margin
@@ -231,7 +232,7 @@ class T3Controller:
             else:
                 want = float(np.clip(alpha_block1[ji], j.target - margin, j.target + margin))
                 j.alpha_d += float(np.clip(want - j.alpha_d, -step, step))
-                alpha_d, ff = j.bessel(j.alpha_d), -thrust_torque[ji]
+                alpha_d, ff = j.bessel(j.alpha_d, bessel_steps), -thrust_torque[ji]
             self.last_alpha_d[ji] = alpha_d
-            out[ji] = j.servo(alpha_d, state.alpha[ji], state.alpha_rate[ji], 0.0, ff)
+            out[ji] = j.servo(alpha_d, state.alpha[ji], state.alpha_rate[ji], dt, 0.0, ff)
         return out

@@ -31,29 +31,35 @@ class BesselFilter:
         """Put the filter in steady state at ``value`` (no transient on the next sample)."""
         self._z = self._zi_unit * value
 
-    def __call__(self, x: float) -> float:
+    def __call__(self, x: float, steps: int = 1) -> float:
+        """Filter one input held for ``steps`` filter periods (samples that were skipped
+        still pass through the filter, so its time constant stays the designed one)."""
         z = self._z
-        for i, (b0, b1, b2, _a0, a1, a2) in enumerate(self.sos):
-            # transposed direct form II, one section
-            y = b0 * x + z[i, 0]
-            z[i, 0] = b1 * x - a1 * y + z[i, 1]
-            z[i, 1] = b2 * x - a2 * y
-            x = y
+        u = x
+        for _ in range(max(1, steps)):
+            x = u
+            for i, (b0, b1, b2, _a0, a1, a2) in enumerate(self.sos):
+                # transposed direct form II, one section
+                y = b0 * x + z[i, 0]
+                z[i, 0] = b1 * x - a1 * y + z[i, 1]
+                z[i, 1] = b2 * x - a2 * y
+                x = y
         return float(x)
 
 
 class ServoController:
     """Λ_SC: torque (N m) = ff + K_p e + K_i ∫e + K_d (α̇_d − α̇) for one joint."""
 
-    def __init__(self, kp: float, ki: float, kd: float, dt: float, i_limit: float = 0.5):
-        self.kp, self.ki, self.kd, self.dt, self.i_limit = kp, ki, kd, dt, i_limit
+    def __init__(self, kp: float, ki: float, kd: float, i_limit: float = 0.5):
+        self.kp, self.ki, self.kd, self.i_limit = kp, ki, kd, i_limit
         self.integral = 0.0
 
     def reset(self) -> None:
         self.integral = 0.0
 
-    def __call__(self, alpha_d: float, alpha: float, alpha_rate: float,
+    def __call__(self, alpha_d: float, alpha: float, alpha_rate: float, dt: float,
                  alpha_rate_d: float = 0.0, feedforward: float = 0.0) -> float:
+        """Torque (N m) for this sample; ``dt`` (s) is the time since the last one."""
         e = alpha_d - alpha
-        self.integral = float(np.clip(self.integral + self.ki * e * self.dt, -self.i_limit, self.i_limit))
+        self.integral = float(np.clip(self.integral + self.ki * e * dt, -self.i_limit, self.i_limit))
         return feedforward + self.kp * e + self.integral + self.kd * (alpha_rate_d - alpha_rate)
