@@ -15,16 +15,15 @@ Writes the table to stdout and to bench/FAILSAFE.md (dated, with the machine).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).parent))
+from machine import describe  # noqa: E402
 from mission.inprocess import Failure, fly_and_measure
 from t3link.airframe import load_airframe
 from t3link.controller import ControllerConfig, T3Controller
@@ -78,8 +77,7 @@ def main(argv=None) -> int:
              for m in (1, 2, 3, 4) for _ in range(args.runs_per_motor)]
     lines = [f"## {datetime.date.today().isoformat()} — {af.name}, {len(cases)} failures "
              f"(motors 1–4 × {args.runs_per_motor}, t_f ~ U(2, 4) s, seed {args.seed})", "",
-             f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.platform()}, "
-             f"Python {platform.python_version()}. In-process runner, full plant, sensor noise on. "
+             f"Machine: {describe()}. In-process runner, full plant, sensor noise on. "
              "Cells: median / worst over the surviving runs.", "", GOALS, "",
              "| design | survival | detection latency | peak deviation | altitude loss | recovery time | yaw hold | never settled | wall s |",
              "|---|---|---|---|---|---|---|---|---|"]

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import os
-import platform
 import re
 import socket
 import subprocess
@@ -45,6 +44,9 @@ from t3link import protocol as proto  # noqa: E402  (MAVLINK20 before pymavlink)
 from t3link.airframe import G, load_airframe  # noqa: E402
 from sim_vehicle import dynamics as dyn  # noqa: E402
 from sim_vehicle.vehicle import Vehicle  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from machine import describe  # noqa: E402
 
 __all__ = ["main"]
 
@@ -185,20 +187,6 @@ def bench_lockstep(vehicle_seconds: float) -> tuple[str, float, str]:
             sim_t / wall, "")
 
 
-def _machine() -> str:
-    import numba
-    cpu = platform.processor() or "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{os.cpu_count()} cores ({cpu}); Python {platform.python_version()}, numpy {np.__version__}, "
-            f"numba {numba.__version__}; {platform.system()} {platform.release()}")
-
-
 def _table(rows, lock) -> str:
     lines = ["| path | steps/s | real-time factor at 1 kHz |", "|---|---:|---:|"]
     for name, rate in rows:
@@ -231,7 +219,7 @@ def main(argv=None) -> int:
     lock = bench_lockstep(args.lockstep_seconds)
     date = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
     section = (f"## Physics ({date}, `python bench/bench_physics.py`)\n\n"
-               f"Machine: {_machine()}. Physics step 1 ms (RK4); in-process rows single-threaded.\n\n"
+               f"Machine: {describe()}. Physics step 1 ms (RK4); in-process rows single-threaded.\n\n"
                + _table(rows, lock))
     print(section)
     if not args.no_write:

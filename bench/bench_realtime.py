@@ -24,7 +24,6 @@ import argparse
 import datetime as _dt
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -32,6 +31,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from machine import describe  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -108,18 +110,6 @@ def _pct(a, qs=(50, 90, 99, 99.9)) -> list[float]:
     return [float(np.percentile(a, q)) for q in qs] + [float(a.max())] if a.size else [float("nan")] * (len(qs) + 1)
 
 
-def _machine() -> str:
-    cpu = platform.processor() or "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.node()}, {os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
-
-
 def run(duration: float) -> dict:
     work = Path(tempfile.mkdtemp(prefix="bench_rt_"))
     cport, gport = _free_port(), _free_port()
@@ -176,7 +166,7 @@ def table(r: dict) -> str:
     lines = [
         "# Real-time latency and jitter (sim-vehicle + t3link, real processes, no --lockstep)",
         "",
-        f"Measured {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')} on {_machine()}; load average "
+        f"Measured {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')} on {describe()}; load average "
         f"{r['load'][0][0]:.2f} before, {r['load'][1][0]:.2f} after (other jobs were running). "
         f"`python bench/bench_realtime.py --duration {r['duration']:g}`: take-off to -1 m, hold, land; "
         f"{r['samples']} samples sent at 500 Hz, {r['answered']} answered.",
@@ -192,7 +182,7 @@ def table(r: dict) -> str:
         f"| dt the controller sees (ms, vehicle time) | {f(r['ctrl_dt_ms'])} |",
         f"| vehicle pacing: \\|send interval − 2 ms\\| (ms) | {f(r['pace_ms'])} |",
         "",
-        f"- Command age at each physics step (samples; 1 = answers the sample just before, the newest "
+        "- Command age at each physics step (samples; 1 = answers the sample just before, the newest "
         f"possible in real time): " + ", ".join(f"{k}: {100 * c / n_age:.1f} %" for k, c in enumerate(age) if c)
         + " (5 = 5 or more).",
         f"- Samples the companion skipped (newest wins when behind): {r['skipped']}.",

@@ -13,7 +13,6 @@ running vehicle live in rerun; the mission runner uses it as its own GCS.
 """
 from __future__ import annotations
 
-import math
 import select
 import struct
 import sys

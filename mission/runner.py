@@ -38,7 +38,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections import deque
+
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO

@@ -33,8 +33,7 @@ Two things follow, and both are built in for every failure case:
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
