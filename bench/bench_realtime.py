@@ -183,7 +183,7 @@ def table(r: dict) -> str:
         f"| vehicle pacing: \\|send interval − 2 ms\\| (ms) | {f(r['pace_ms'])} |",
         "",
         "- Command age at each physics step (samples; 1 = answers the sample just before, the newest "
-        f"possible in real time): " + ", ".join(f"{k}: {100 * c / n_age:.1f} %" for k, c in enumerate(age) if c)
+        "possible in real time): " + ", ".join(f"{k}: {100 * c / n_age:.1f} %" for k, c in enumerate(age) if c)
         + " (5 = 5 or more).",
         f"- Samples the companion skipped (newest wins when behind): {r['skipped']}.",
         f"- Vehicle grid moves (loop late by more than one sample): {r['resyncs']}, wall time lost "
