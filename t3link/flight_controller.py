@@ -52,7 +52,6 @@ class Gains:
     yaw: tuple[float, float, float] = (25.0, 4.0, 9.0)
     att_fs: tuple[float, float, float] = (144.0, 12.0, 22.0)  # crippled channel (through the CoG)
     att_dual: tuple[float, float, float] = (64.0, 4.0, 26.0)  # both channels through the CoG (two motors out)
-    yaw_fs: tuple[float, float, float] = (6.0, 0.5, 4.5)  # yaw in fail-safe flight (through the CoG too)
 
 
 class PositionController:
@@ -102,8 +101,9 @@ class AttitudeController:
         self.J = np.asarray(inertia, float)  # roll, pitch, yaw inertia of the whole vehicle, kg m²
         self.g = gains
         self.nominal = [PID(*gains.att, 10.0), PID(*gains.att, 10.0), PID(*gains.yaw, 2.0)]
-        self.failsafe = [PID(*gains.att_fs, 3.0), PID(*gains.att_fs, 3.0), PID(*gains.yaw_fs, 1.0)]
-        self.crippled: set[int] = set()  # channels (0 roll, 1 pitch, 2 yaw) on their Λ^FS
+        # Λ^FS for roll and pitch; yaw keeps Λ_y (its demand is capped in fail-safe flight instead)
+        self.failsafe = [PID(*gains.att_fs, 3.0), PID(*gains.att_fs, 3.0)]
+        self.crippled: set[int] = set()  # channels (0 roll, 1 pitch) on their Λ^FS
 
     def errors(self, state: VehicleState, att_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e = att_d - state.euler
