@@ -33,6 +33,8 @@ Two things follow, and both are built in for every failure case:
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -70,8 +72,7 @@ class ControllerConfig:
     alpha_rate_max: float = 16.0  # rad/s, planned slew rate of α_d
     cog_window: float = 0.01  # m, CoG request beyond this from the measured CoG: take the CoG as given
     alpha_margin: float = 0.1  # rad, |α_d − α_fs| at most: a swing past α_fs only tilts the TP (κ ≈ 1)
-    dual_alpha_rate_max: float = 8.0  # rad/s, the same two limits with two motors out, where both
-    dual_alpha_margin: float = 0.3  # rad   CoG coordinates move at once and couple through cos α_p
+    dual_alpha_margin: float = 0.3  # rad, the same margin with two motors out (both CoG coordinates move)
     yaw_weight: float = 0.05  # yaw's row weight while the CoG is taken as given (roll, pitch, thrust: 1)
     compensate_reaction: bool = True  # False: the paper's Λ^FS on the raw TP attitude (for comparison)
     yaw_torque_limit_fs: float = 0.15  # N m, yaw demand in fail-safe flight (yaw acts through the CoG)
@@ -148,17 +149,21 @@ class T3Controller:
 
     # ----------------------------------------------------------- internals
     def _whole_vehicle_view(self, state: VehicleState) -> VehicleState:
-        """The state with the crippled axes' attitude replaced by θ_w = q_T − κ(α − α_fs)."""
+        """The state with the attitude of the vehicle as a whole, θ_w = q_T − κ(α − α_fs) per
+        active joint, along that joint's axis in the TP frame: x for α_r; for α_p the CM's y
+        axis, R_x(−α_r)·y = (0, cos α_r, −sin α_r), so with two motors out (α_r ≈ −0.6) a pitch
+        swing also turns the TP in yaw and the yaw loop must not see it either."""
         active = [ji for ji, j in enumerate(self.joints) if j.phase == "active"]
         if not active or not self.cfg.compensate_reaction:
             return state
-        euler = state.euler.copy()
-        for ji in active:  # joint 0 (α_r) ↔ roll axis 0, joint 1 (α_p) ↔ pitch axis 1
-            j = self.joints[ji]
-            euler[ji] -= reaction_ratio(self.af, j.target) * (state.alpha[ji] - j.target)
-        gyro = state.gyro.copy()
+        euler, gyro = state.euler.copy(), state.gyro.copy()
+        ar = float(state.alpha[0])
+        axes = (np.array([1.0, 0.0, 0.0]), np.array([0.0, math.cos(ar), -math.sin(ar)]))
         for ji in active:
-            gyro[ji] -= reaction_ratio(self.af, self.joints[ji].target) * state.alpha_rate[ji]
+            j = self.joints[ji]
+            kappa = reaction_ratio(self.af, j.target)
+            euler -= kappa * (state.alpha[ji] - j.target) * axes[ji]
+            gyro -= kappa * state.alpha_rate[ji] * axes[ji]
         return replace(state, euler=euler, gyro=gyro)
 
     def _allocate(self, u_d: np.ndarray, F_T: float, state: VehicleState):
@@ -222,9 +227,8 @@ class T3Controller:
         alpha_block1 = alpha_for_cog(self.af, cog_d[0], cog_d[1], limit=self.af.servo.joint_limit)
         out = np.zeros(2)
         bessel_steps = max(1, int(round(dt * self.cfg.rate_hz)))  # samples since the last call
-        dual = self.configuration.mode == 3
-        step = (self.cfg.dual_alpha_rate_max if dual else self.cfg.alpha_rate_max) * dt
-        margin = self.cfg.dual_alpha_margin if dual else self.cfg.alpha_margin
+        step = self.cfg.alpha_rate_max * dt
+        margin = self.cfg.dual_alpha_margin if self.configuration.mode == 3 else self.cfg.alpha_margin
         for ji, j in enumerate(self.joints):
             if j.phase == "hold":
                 alpha_d, ff = 0.0, 0.0

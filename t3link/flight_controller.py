@@ -51,7 +51,7 @@ class Gains:
     att: tuple[float, float, float] = (225.0, 60.0, 24.0)
     yaw: tuple[float, float, float] = (25.0, 4.0, 9.0)
     att_fs: tuple[float, float, float] = (144.0, 12.0, 22.0)  # crippled channel (through the CoG)
-    att_dual: tuple[float, float, float] = (64.0, 4.0, 26.0)  # both channels through the CoG (two motors out)
+    att_dual: tuple[float, float, float] = (100.0, 6.0, 26.0)  # both channels through the CoG (two motors out)
 
 
 class PositionController:

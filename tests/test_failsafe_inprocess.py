@@ -58,12 +58,17 @@ def test_upright_survives_motor_2(inverted):
     assert m["survived"] and m["recovery_time"] is not None
 
 
-def test_two_adjacent_failures_a_few_seconds_apart(inverted):
+@pytest.mark.parametrize("first,second,t2", [(2, 3, 5.0), (1, 2, 6.3), (4, 1, 5.5), (3, 4, 5.0)])
+def test_two_adjacent_failures_a_few_seconds_apart(inverted, first, second, t2):
     ctl = T3Controller(inverted)
-    res, m = fly_and_measure(inverted, ctl, _hold(), 12.0, failures=[Failure(2.0, 2), Failure(5.0, 3)],
-                             seed=7, airborne_at=HOLD)
+    res, m = fly_and_measure(inverted, ctl, _hold(), t2 + 12.0,
+                             failures=[Failure(2.0, first), Failure(t2, second)],
+                             seed=first + 10 * second, airborne_at=HOLD)
     assert m["survived"], m
-    assert ctl.status.faulty == (2, 3) and ctl.status.mode == 3
+    assert ctl.status.faulty == tuple(sorted((first, second))) and ctl.status.mode == 3
+    tail = res.column("t") > res.column("t")[-1] - 2.0
+    err = np.linalg.norm(res.trace[tail, 1:4] - res.trace[tail, 13:16], axis=1)
+    assert err.max() < 0.2  # back near the hold point on two rotors
 
 
 def test_no_false_alarm_in_aggressive_nominal_flight(inverted):
