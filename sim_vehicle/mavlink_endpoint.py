@@ -10,7 +10,8 @@ talks to the world (SPEC §5, docs/mavlink.md):
   LOCAL_POSITION_NED, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, SYS_STATUS,
   EXTENDED_SYS_STATE, STATUSTEXT of new events, HIGHRES_IMU — each when its
   stream is due (:mod:`sim_vehicle.streams`); HEARTBEAT at 1 Hz wall clock;
-- COMMAND_LONG with a COMMAND_ACK for every one, the PARAM protocol
+- COMMAND_LONG with a COMMAND_ACK for every one (AUTOPILOT_VERSION and HOME_POSITION on
+  request, as MAVSDK asks on connect), the PARAM protocol
   (:mod:`sim_vehicle.params`), SET_ACTUATOR_CONTROL_TARGET as the override;
 - real-time mode (samples paced to the wall clock) or lockstep (one sample per
   answer whose time_usec echoes the sample).
@@ -59,6 +60,8 @@ _SEVERITY = {"crash": mav.MAV_SEVERITY_ALERT, "failure": mav.MAV_SEVERITY_CRITIC
 _PER_SAMPLE_ORDER = (31, 30, 375, 32, 33, 36, 1, 245)  # then STATUSTEXT, then HIGHRES_IMU (105)
 _HIGHRES_IMU = 105
 _AUTOPILOT_VERSION = 148
+_HOME_POSITION = 242
+_REQUEST_AUTOPILOT_CAPABILITIES = 520  # MAV_CMD, the deprecated predecessor of REQUEST_MESSAGE 148
 
 
 def raise_priority(niceness: int = -10) -> bool:
@@ -141,6 +144,9 @@ class VehicleEndpoint:
         self.router = Router(proto.VEHICLE_SYSID, proto.VEHICLE_COMPID, list(outputs))
         self.streams = StreamTable(imu_rate)
         self.params = self._make_params()
+        # home = the ground point below the start (HOME_POSITION; MAVSDK asks for it on connect)
+        self.home_ned = (float(vehicle.x[0]), float(vehicle.x[1]))  # m, north, east
+        self.home_yaw = float(vehicle.euler[2])  # rad
 
         # counters (docs/mavlink.md: SYS_STATUS.errors_comm is bad_datagrams)
         self.bad_datagrams = 0
@@ -458,10 +464,22 @@ class VehicleEndpoint:
             return mav.MAV_RESULT_ACCEPTED, lambda addr: self._send(msgs.build_autopilot_version(), [addr])
         if mid == 0:
             return mav.MAV_RESULT_ACCEPTED, lambda addr: self._heartbeat()
+        if mid == _HOME_POSITION:
+            return mav.MAV_RESULT_ACCEPTED, lambda addr: self._send(self._home_position(), [addr])
         if (mid in msgs.BUILDERS or mid == 33) and self._snapshot is not None:
             s = self._snapshot
             return mav.MAV_RESULT_ACCEPTED, lambda addr: self._send(self._build(mid, s), [addr])
         return mav.MAV_RESULT_UNSUPPORTED, None
+
+    def _home_position(self):
+        return msgs.build_home_position(*self.home_ned, self.home_yaw, self.origin,
+                                        int(round(self.vehicle.t * 1e6)))
+
+    def _cmd_request_autopilot_capabilities(self, m):
+        """MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520), p1 = 1: ACCEPTED, then AUTOPILOT_VERSION."""
+        if m.param1 != 1:
+            return mav.MAV_RESULT_DENIED, None  # also NaN
+        return mav.MAV_RESULT_ACCEPTED, lambda addr: self._send(msgs.build_autopilot_version(), [addr])
 
     def _cmd_set_message_interval(self, m):
         mid, iv = m.param1, m.param2
@@ -482,6 +500,7 @@ class VehicleEndpoint:
         mav.MAV_CMD_INJECT_FAILURE: _cmd_inject_failure,
         mav.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,
         mav.MAV_CMD_SET_MESSAGE_INTERVAL: _cmd_set_message_interval,
+        _REQUEST_AUTOPILOT_CAPABILITIES: _cmd_request_autopilot_capabilities,
     }
 
     # ---------------------------------------------------------------- params

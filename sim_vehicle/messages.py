@@ -29,7 +29,7 @@ __all__ = ["Snapshot", "take_snapshot", "Origin", "build_heartbeat", "build_sys_
            "build_highres_imu", "build_attitude_quaternion", "build_attitude",
            "build_actuator_output_status", "build_local_position_ned", "build_global_position_int",
            "build_extended_sys_state", "build_servo_output_raw", "build_autopilot_version",
-           "build_statustext", "BUILDERS", "STATUSTEXT_LEN"]
+           "build_home_position", "geodetic", "build_statustext", "BUILDERS", "STATUSTEXT_LEN"]
 
 STATUSTEXT_LEN = 50  # characters per STATUSTEXT chunk
 EARTH_RADIUS = 6_378_137.0  # m, WGS-84 equatorial; flat-earth projection around the origin
@@ -158,11 +158,17 @@ def build_local_position_ned(s: Snapshot) -> mav.MAVLink_local_position_ned_mess
                                                   float(v[0]), float(v[1]), float(v[2]))
 
 
+def geodetic(north: float, east: float, origin: Origin = Origin()) -> tuple[float, float]:
+    """(lat, lon) in degrees of a local NED point (m), flat-earth around ``origin``."""
+    lat = origin.lat + math.degrees(north / EARTH_RADIUS)
+    lon = origin.lon + math.degrees(east / (EARTH_RADIUS * math.cos(math.radians(origin.lat))))
+    return lat, lon
+
+
 def build_global_position_int(s: Snapshot, origin: Origin = Origin()) -> mav.MAVLink_global_position_int_message:
     """Flat-earth projection of the mocap position around ``origin``."""
     p, v = s.position, s.velocity
-    lat = origin.lat + math.degrees(p[0] / EARTH_RADIUS)
-    lon = origin.lon + math.degrees(p[1] / (EARTH_RADIUS * math.cos(math.radians(origin.lat))))
+    lat, lon = geodetic(p[0], p[1], origin)
     hdg = int(round(math.degrees(s.euler[2]) * 100)) % 36000
 
     def _i16(x: float) -> int:
@@ -193,6 +199,22 @@ def build_autopilot_version(uid: int = 1) -> mav.MAVLink_autopilot_version_messa
             | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
     return mav.MAVLink_autopilot_version_message(caps, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
                                                  [0] * 8, 0, 0, uid)
+
+
+def build_home_position(north: float, east: float, yaw: float, origin: Origin = Origin(),
+                        time_usec: int = 0) -> mav.MAVLink_home_position_message:
+    """HOME_POSITION (242): the ground point below the start, ``north``, ``east`` in m NED, z = 0
+    (the ground), so its altitude is ``origin.alt`` -- the reference of GLOBAL_POSITION_INT's
+    relative_alt (= -z). Global position by the same flat-earth projection as
+    GLOBAL_POSITION_INT; q = the start heading ``yaw`` (rad) on flat ground; approach vector 0
+    (no landing approach is planned). ``time_usec`` is vehicle time, µs.
+    MAVSDK asks for it on connect (REQUEST_MESSAGE 242) and retries every second until it
+    comes; its telemetry ``home`` and ``health.is_home_position_ok`` come from it."""
+    lat, lon = geodetic(north, east, origin)
+    q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    return mav.MAVLink_home_position_message(
+        int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(origin.alt * 1000)),
+        float(north), float(east), 0.0, q, 0.0, 0.0, 0.0, time_usec)
 
 
 def build_statustext(text: str, severity: int, chunk_id: int) -> list[mav.MAVLink_statustext_message]:
