@@ -8,7 +8,7 @@ unchanged) and reports the SPEC §7 metrics per design, side by side in one run:
 - ``ours-imu-only``: the same without the ESC-telemetry detection channel;
 - ``paper-raw-tp``: the paper's Λ^FS on the raw TP attitude (else identical).
 
-    python bench/bench_failsafe.py [--runs-per-motor 3] [--seed 1] [--airframe inverted]
+    python bench/bench_failsafe.py [--runs-per-motor 3] [--seed 1] [--airframe inverted] [--dual]
 
 Writes the table to stdout and to bench/FAILSAFE.md (dated, with the machine).
 """
@@ -38,13 +38,30 @@ DESIGNS = {
 GOALS = "goals: survival 100 %, latency ≤ 30 ms, peak ≤ 0.3 m, alt loss ≤ 0.15 m, recovery ≤ 3 s, yaw ≤ 5°"
 
 
-def run(design: str, af, motor: int, t_f: float, seed: int) -> dict:
+def run(design: str, af, failures: list[Failure], seed: int) -> dict:
+    """Fly one case from hover; metrics from the first failure on, 8 s (dual: 12 s) after the last."""
     hold = (0.0, 0.0, -1.5)
     traj = Trajectory({"x": 0.0, "y": 0.0, "z": hold[2], "yaw": 0.0})
     ctl = T3Controller(af, DESIGNS[design])
-    _, m = fly_and_measure(af, ctl, traj, t_f + 8.0, failures=[Failure(t_f, motor)], seed=seed,
+    settle = 12.0 if len(failures) > 1 else 8.0  # two rotors settle slower
+    _, m = fly_and_measure(af, ctl, traj, failures[-1].t + settle, failures=failures, seed=seed,
                            airborne_at=hold)
     return m
+
+
+def cases(dual: bool, per: int, rng) -> list[tuple[list[Failure], int]]:
+    """Single failures: motors 1–4 × ``per`` at t ~ U(2, 4) s. Dual: each adjacent pair × ``per``,
+    the second motor U(2, 4) s after the first."""
+    out = []
+    groups = [(1, 2), (2, 3), (3, 4), (4, 1)] if dual else [(1,), (2,), (3,), (4,)]
+    for motors in groups:
+        for _ in range(per):
+            t = float(rng.uniform(2.0, 4.0))
+            fails = [Failure(t, motors[0])]
+            if dual:
+                fails.append(Failure(t + float(rng.uniform(2.0, 4.0)), motors[1]))
+            out.append((fails, int(rng.integers(1 << 30))))
+    return out
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -69,21 +86,23 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--airframe", default="inverted")
     ap.add_argument("--designs", default=",".join(DESIGNS))
+    ap.add_argument("--dual", action="store_true", help="two adjacent motors, a few seconds apart")
     ap.add_argument("--out", default=str(Path(__file__).with_name("FAILSAFE.md")))
     args = ap.parse_args(argv)
     af = load_airframe(args.airframe)
     rng = np.random.default_rng(args.seed)
-    cases = [(m, float(rng.uniform(2.0, 4.0)), int(rng.integers(1 << 30)))
-             for m in (1, 2, 3, 4) for _ in range(args.runs_per_motor)]
-    lines = [f"## {datetime.date.today().isoformat()} — {af.name}, {len(cases)} failures "
-             f"(motors 1–4 × {args.runs_per_motor}, t_f ~ U(2, 4) s, seed {args.seed})", "",
+    todo = cases(args.dual, args.runs_per_motor, rng)
+    what = ("adjacent pairs 12, 23, 34, 41 ×", "second U(2, 4) s later") if args.dual else ("motors 1–4 ×", "")
+    lines = [f"## {datetime.date.today().isoformat()} — {af.name}, {len(todo)} "
+             f"{'dual failures' if args.dual else 'failures'} ({what[0]} {args.runs_per_motor}, "
+             f"t_f ~ U(2, 4) s{', ' + what[1] if what[1] else ''}, seed {args.seed})", "",
              f"Machine: {describe()}. In-process runner, full plant, sensor noise on. "
              "Cells: median / worst over the surviving runs.", "", GOALS, "",
              "| design | survival | detection latency | peak deviation | altitude loss | recovery time | yaw hold | never settled | wall s |",
              "|---|---|---|---|---|---|---|---|---|"]
     for design in args.designs.split(","):
         t0 = time.perf_counter()
-        rows = [run(design, af, m, t_f, s) for m, t_f, s in cases]
+        rows = [run(design, af, fails, seed) for fails, seed in todo]
         s = summarise(rows)
         lines.append(f"| {design} | {s['survival']:.0f} % | {fmt(s['detection_latency'], 1000, ' ms')} | "
                      f"{fmt(s['peak_deviation'], 1, ' m')} | {fmt(s['altitude_loss'], 1, ' m')} | "

@@ -217,7 +217,7 @@ def test_commands_unknown_nan_and_autopilot_version(mav_client, sim_vehicle):
     av = wait_msg(gcs, "AUTOPILOT_VERSION", timeout=3)
     assert av is not None and av.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert _command(gcs, mav.MAV_CMD_REQUEST_MESSAGE, 245) == mav.MAV_RESULT_ACCEPTED
-    assert _command(gcs, mav.MAV_CMD_REQUEST_MESSAGE, 242) == mav.MAV_RESULT_UNSUPPORTED  # HOME_POSITION
+    assert _command(gcs, mav.MAV_CMD_REQUEST_MESSAGE, 24) == mav.MAV_RESULT_UNSUPPORTED  # GPS_RAW_INT: no GPS
     assert _command(gcs, mav.MAV_CMD_REQUEST_MESSAGE, 60000) == mav.MAV_RESULT_DENIED  # no such message
 
 
