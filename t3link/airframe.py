@@ -197,6 +197,11 @@ def airframe_from_dict(data: dict, source: str = "airframe") -> Airframe:
     for key, kind in _REQUIRED.items():
         if key not in data:
             raise AirframeError(f"{source}: missing key '{key}'")
+    known = set(_REQUIRED) | set(_SECTIONS) | {"name", "cross_member", "m_C", "J_C"}
+    unknown = sorted(set(data) - known)
+    if unknown:  # a typo must not silently leave a default in place
+        raise AirframeError(f"{source}: unknown key(s): {', '.join(unknown)} "
+                            f"(known: {', '.join(sorted(known))})")
     layout = data["layout"]
     if layout not in ("inverted", "upright"):
         raise AirframeError(f"{source}: key 'layout' must be \"inverted\" or \"upright\", got {layout!r}")

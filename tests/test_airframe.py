@@ -71,3 +71,8 @@ def test_missing_file_and_bad_toml_are_clear(tmp_path):
 def test_too_weak_rotors_are_refused(tmp_path):
     with pytest.raises(AirframeError, match="F_max"):
         load_airframe(_write(tmp_path, BASE.replace("F_max = 12.9", "F_max = 3.0")))
+
+
+def test_unknown_top_level_key_is_refused(tmp_path):
+    with pytest.raises(AirframeError, match="unknown key.*F_mx"):
+        load_airframe(_write(tmp_path, BASE.replace("F_max = 12.9", "F_max = 12.9\nF_mx = 3")))
