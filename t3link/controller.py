@@ -111,6 +111,7 @@ class T3Controller:
         self.last_u = np.zeros(4)
         self.last_alpha_d = np.zeros(2)
         self.refused: str | None = None
+        self._yaw_yielding = False  # the last allocation took the CoG as given (yaw yielded)
 
     # ------------------------------------------------------------ interface
     def drain_announcements(self) -> list[tuple[float, str]]:
@@ -134,7 +135,9 @@ class T3Controller:
         att_d, F_T = self.position(state, reference, dt if flying else 0.0)
         if not flying and -reference.position[2] < 0.05:
             F_T = 0.0
-        tau = self.attitude(self._whole_vehicle_view(state), att_d, dt if flying else 0.0)
+        # while the CoG is taken as given, yaw yields by design: its integrator must not wind up
+        tau = self.attitude(self._whole_vehicle_view(state), att_d, dt if flying else 0.0,
+                            hold_integral=(2,) if self._yaw_yielding else ())
         if self.configuration.mode:
             tau[2] = float(np.clip(tau[2], -cfg.yaw_torque_limit_fs, cfg.yaw_torque_limit_fs))
         self._tau_d = tau
@@ -180,6 +183,7 @@ class T3Controller:
             gap = abs(free.cog[c - COL_D1] - d_meas[c - COL_D1])
             w = max(w, min(1.0, max(0.0, (gap - 0.5 * self.cfg.cog_window) / (0.5 * self.cfg.cog_window))))
             given[c] = float(d_meas[c - COL_D1])
+        self._yaw_yielding = w > 0.0
         if w <= 0.0:
             return free
         held = allocate(af, u_d, self.configuration, F_T=F_T_a, cog_given=given, yaw_weight=self.cfg.yaw_weight)

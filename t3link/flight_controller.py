@@ -32,8 +32,10 @@ class PID:
         self.kp, self.ki, self.kd, self.i_limit = kp, ki, kd, i_limit
         self.integral = 0.0
 
-    def __call__(self, e: float, e_rate: float, dt: float) -> float:
-        self.integral = max(-self.i_limit, min(self.i_limit, self.integral + self.ki * e * dt))
+    def __call__(self, e: float, e_rate: float, dt: float, integrate: bool = True) -> float:
+        """``integrate=False`` holds the integral (anti-windup while the axis is not being served)."""
+        if integrate:
+            self.integral = max(-self.i_limit, min(self.i_limit, self.integral + self.ki * e * dt))
         return self.kp * e + self.integral + self.kd * e_rate
 
     def seed(self, output: float, e: float, e_rate: float) -> None:
@@ -110,12 +112,14 @@ class AttitudeController:
         e[2] = wrap_pi(e[2])
         return e, -state.gyro
 
-    def __call__(self, state: VehicleState, att_d: np.ndarray, dt: float) -> np.ndarray:
+    def __call__(self, state: VehicleState, att_d: np.ndarray, dt: float,
+                 hold_integral: tuple[int, ...] = ()) -> np.ndarray:
+        """Torque demands; the channels in ``hold_integral`` do not integrate this sample."""
         e, er = self.errors(state, att_d)
         tau = np.empty(3)
         for i in range(3):
             pid = self.failsafe[i] if i in self.crippled else self.nominal[i]
-            tau[i] = self.J[i] * pid(e[i], er[i], dt)
+            tau[i] = self.J[i] * pid(e[i], er[i], dt, integrate=i not in hold_integral)
         return tau
 
     def use_dual_gains(self) -> None:
