@@ -29,7 +29,7 @@ from mission.scenario import scenario_from_dict
 from sim_vehicle.truth_log import events_path
 from t3link.airframe import load_airframe
 
-__all__ = ["run_campaign", "draw_cases", "aggregate", "GOALS", "HOLD"]
+__all__ = ["run_campaign", "check_campaign", "draw_cases", "aggregate", "GOALS", "HOLD"]
 
 HOLD = (0.0, 0.0, -1.5)  # m, NED
 TAKEOFF = {"kind": "ramp", "axis": "z", "t": 1.0, "to": HOLD[2], "duration": 3.0}
@@ -61,6 +61,32 @@ def _scenario(label: str, motor: int, t_f: float, after: float, vseed: int, airf
     return scenario_from_dict(d, source=f"campaign:{label}")
 
 
+def check_campaign(motors: Sequence[int], per_motor: int, window: tuple[float, float], after: float,
+                   seed: int, airframe: str, airborne: bool = False) -> list:
+    """Validate every argument and build every case's scenario before anything is
+    written. Raises ValueError (ScenarioError, AirframeError) with one line that
+    names the option and the rule; returns [(motor, t_f, vehicle seed, Scenario)]."""
+    import math
+
+    if not motors or any(isinstance(m, bool) or m not in (1, 2, 3, 4) for m in motors):
+        raise ValueError(f"--motors: each must be 1..4, got {list(motors)}")
+    if isinstance(per_motor, bool) or not isinstance(per_motor, int) or per_motor < 1:
+        raise ValueError(f"--per-motor: must be an integer >= 1, got {per_motor!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"--seed: must be an integer >= 0, got {seed!r}")
+    t0, t1 = (float(x) for x in window)
+    if not (math.isfinite(t0) and math.isfinite(t1) and 0 < t0 < t1):
+        raise ValueError(f"--window: need finite 0 < T0 < T1 s, got {t0:g},{t1:g}")
+    if isinstance(after, bool) or not math.isfinite(float(after)) or not after > 0:
+        raise ValueError(f"--after: must be a finite number > 0 s, got {after!r}")
+    load_airframe(airframe)  # AirframeError names the file and the field
+    out = []
+    for motor, t_f, vseed in draw_cases(motors, per_motor, (t0, t1), seed):
+        label = f"m{motor}-t{t_f:06.3f}"
+        out.append((motor, t_f, vseed, _scenario(label, motor, t_f, after, vseed, airframe, airborne)))
+    return out
+
+
 def _fly_inprocess(sc, case_dir: Path) -> dict:
     from mission.inprocess import Failure, run_inprocess
     from t3link.controller import T3Controller
@@ -89,6 +115,13 @@ def _fly_processes(sc, case_dir: Path) -> dict:
     import io
     res = run_scenario(sc, run_dir=case_dir, out=io.StringIO(), progress=False)
     return res.metrics
+
+
+_AGG_UNITS = {"detection_latency": ("detection latency [ms]", 1000.0),
+              "peak_deviation": ("peak deviation [m]", 1.0),
+              "altitude_loss": ("altitude loss [m]", 1.0),
+              "recovery_time": ("recovery time [s]", 1.0),
+              "yaw_hold_deg": ("yaw hold [deg]", 1.0)}
 
 
 def _g(v) -> str:
@@ -124,19 +157,19 @@ def run_campaign(motors: Sequence[int] = (1, 2, 3, 4), per_motor: int = 3,
                  processes: bool = False, stream=sys.stdout) -> list[dict]:
     """Fly every case; write the campaign folder; print the table. Returns the
     per-case results ``{"label", "motor", "t_f", "seed", "metrics"}``."""
+    # every case is built (and so checked) before the folder exists: a bad argument leaves nothing
+    cases = check_campaign(motors, per_motor, window, after, seed, airframe, airborne)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     cdir = Path(out) / f"campaign-{stamp}"
     cdir.mkdir(parents=True, exist_ok=True)
-    cases = draw_cases(motors, per_motor, window, seed)
     print(f"campaign: {len(cases)} cases ({'processes over MAVLink' if processes else 'in process'}), "
           f"seed {seed} -> {cdir}", file=stream, flush=True)
     results = []
-    t0 = time.monotonic()
-    for i, (motor, t_f, vseed) in enumerate(cases):
-        label = f"m{motor}-t{t_f:06.3f}"
+    for i, (motor, t_f, vseed, sc) in enumerate(cases):
+        label = sc.name
         case_dir = cdir / label
         case_dir.mkdir(exist_ok=True)
-        sc = _scenario(label, motor, t_f, after, vseed, airframe, airborne)
+        t_case = time.monotonic()  # per case: the line says how long this one took
         try:
             m = (_fly_processes if processes else _fly_inprocess)(sc, case_dir)
         except Exception as exc:  # one broken case must not lose the others
@@ -148,7 +181,7 @@ def run_campaign(motors: Sequence[int] = (1, 2, 3, 4), per_motor: int = 3,
         print(f"  [{i + 1}/{len(cases)}] motor {motor} at {t_f:6.3f} s: "
               f"{'survived' if m.get('survived') else 'LOST'}"
               f"{'' if lat is None else f', detected in {lat * 1000:.0f} ms'}"
-              f"{', ' + m['error'] if 'error' in m else ''}  ({time.monotonic() - t0:.0f} s)",
+              f"{', ' + m['error'] if 'error' in m else ''}  ({time.monotonic() - t_case:.1f} s)",
               file=stream, flush=True)
     agg = aggregate(results)
     (cdir / "campaign.json").write_text(json.dumps({"seed": seed, "window": window, "after": after,
@@ -165,7 +198,11 @@ def run_campaign(motors: Sequence[int] = (1, 2, 3, 4), per_motor: int = 3,
         if k == "survival":
             continue
         a = agg[k]
-        lines.append(f"| {k} | {_g(a['median'])} | {_g(a['max'])} | {g:g} | {agg['meets_goals'][k]} |")
+        # the same unit as the case table: latency in ms, the rest as named
+        name, scale = _AGG_UNITS.get(k, (k, 1.0))
+        med = None if a["median"] is None else a["median"] * scale
+        worst = None if a["max"] is None else a["max"] * scale
+        lines.append(f"| {name} | {_g(med)} | {_g(worst)} | {g * scale:g} | {agg['meets_goals'][k]} |")
     lines += ["", f"False alarms: {agg['false_alarms']}; not detected: {agg['not_detected']}; "
               f"not recovered: {agg['not_recovered']}.", ""]
     (cdir / "campaign.md").write_text("\n".join(lines), encoding="utf-8")

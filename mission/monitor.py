@@ -13,7 +13,9 @@ running vehicle live in rerun; the mission runner uses it as its own GCS.
 """
 from __future__ import annotations
 
+import errno
 import select
+import socket
 import struct
 import sys
 import time
@@ -29,9 +31,14 @@ from pymavlink import mavutil
 from mission.metrics import ModeSwitch
 from mission.telemetry_rerun import Frame, RerunTelemetry
 
-__all__ = ["GroundStation", "TelemetryState", "monitor", "mavlink"]
+__all__ = ["GroundStation", "GroundStationError", "TelemetryState", "monitor", "mavlink",
+           "status_text"]
 
 mavlink = mavutil.mavlink
+
+
+class GroundStationError(RuntimeError):
+    """The ground-station link cannot be opened (port in use, bad URL); one clear line."""
 
 
 @dataclass
@@ -47,12 +54,38 @@ class TelemetryState:
     armed: bool = False
     vehicle_seen: bool = False
     companion_seen: bool = False
+    mode_seen: bool = False  # the companion's T3_MODE has been heard (else `mode` means nothing)
     mode: int = 0
+    crashed: bool = False  # HEARTBEAT MAV_STATE_EMERGENCY or a "CRASH…" STATUSTEXT of the vehicle
+    crash_text: str = ""
+    landed: bool | None = None  # EXTENDED_SYS_STATE, None until heard
     faulty: tuple[int, ...] = ()
     detect_time: float = -1.0
     switches: list[ModeSwitch] = field(default_factory=list)
     texts: list[tuple[float, int, str]] = field(default_factory=list)  # (t, sysid/compid, text)
     counts: dict[str, int] = field(default_factory=dict)
+
+
+def _check_udp_port_free(url: str) -> None:
+    """For ``udpin:HOST:PORT``: refuse a port another socket holds. mavutil binds
+    with SO_REUSEADDR, and on Linux two such UDP sockets share a port silently
+    (one of them gets the datagrams); a probe bind without it sees the owner."""
+    if not url.startswith("udpin:"):
+        return
+    host, _, port = url[len("udpin:"):].rpartition(":")
+    try:
+        port_n = int(port)
+    except ValueError:
+        raise GroundStationError(f"{url}: expected udpin:HOST:PORT, e.g. udpin:0.0.0.0:14550") from None
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host or "0.0.0.0", port_n))
+    except OSError as exc:
+        hint = (" (another ground station or monitor listens there; pick another port)"
+                if exc.errno == errno.EADDRINUSE else "")
+        raise GroundStationError(f"cannot listen on {url}: {exc.strerror or exc}{hint}") from None
+    finally:
+        probe.close()
 
 
 class GroundStation:
@@ -66,8 +99,18 @@ class GroundStation:
     def __init__(self, url: str, tlog: str | Path | None = None, source_system: int = P.GCS_SYSID,
                  on_frame: Callable[[Frame], None] | None = None,
                  on_text: Callable[[float, str], None] | None = None, frame_rate: float = 50.0):
-        self.conn = mavutil.mavlink_connection(url, source_system=source_system,
-                                               source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+        _check_udp_port_free(url)
+        try:
+            self.conn = mavutil.mavlink_connection(
+                url, source_system=source_system, source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+        except OSError as exc:
+            hint = (" (another ground station or monitor listens there; pick another port)"
+                    if getattr(exc, "errno", None) == 98 else "")
+            raise GroundStationError(f"cannot listen on {url}: {exc.strerror or exc}{hint}") from None
+        except Exception as exc:  # mavutil raises plain Exceptions for URLs it cannot parse
+            raise GroundStationError(f"cannot open {url!r} as a MAVLink link: {exc}") from None
+        if not hasattr(self.conn, "port") or not hasattr(self.conn.port, "fileno"):
+            raise GroundStationError(f"{url}: expected a UDP URL such as udpin:0.0.0.0:14550")
         self.mav = self.conn.mav
         self.state = TelemetryState()
         self.on_frame = on_frame
@@ -147,6 +190,8 @@ class GroundStation:
             if src == (P.VEHICLE_SYSID, P.VEHICLE_COMPID):
                 st.vehicle_seen = True
                 st.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                if msg.system_status == mavlink.MAV_STATE_EMERGENCY:
+                    st.crashed = True
             elif src == (P.VEHICLE_SYSID, P.COMPANION_COMPID):
                 st.companion_seen = True
         elif typ == "ATTITUDE_QUATERNION":
@@ -159,7 +204,7 @@ class GroundStation:
                 self.on_frame(Frame(t=msg.time_boot_ms / 1000.0, position=st.position.copy(),
                                     quaternion=st.quaternion.copy(), alpha=st.alpha.copy(),
                                     thrust=st.thrust.copy(), motor_ok=st.motor_ok.copy(),
-                                    mode=st.mode))
+                                    mode=st.mode if st.mode_seen else None))
         elif typ == "LOCAL_POSITION_NED":
             st.t = max(st.t, msg.time_boot_ms / 1000.0)
             st.position = np.array([msg.x, msg.y, msg.z])
@@ -176,6 +221,7 @@ class GroundStation:
             name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else msg.name
             if name == P.STATUS_MODE:
                 st.mode = int(msg.value)
+                st.mode_seen = True
             elif name == P.STATUS_FAULTS:
                 st.faulty = tuple(i + 1 for i in range(4) if (int(msg.value) >> i) & 1)
         elif typ == "NAMED_VALUE_FLOAT":
@@ -190,8 +236,14 @@ class GroundStation:
         elif typ == "STATUSTEXT":
             text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else str(msg.text)
             st.texts.append((st.t, src[1], text))
+            if src == (P.VEHICLE_SYSID, P.VEHICLE_COMPID) and text.upper().startswith("CRASH"):
+                st.crashed = True
+                st.crash_text = st.crash_text or text
             if self.on_text is not None:
                 self.on_text(st.t, text)
+        elif typ == "EXTENDED_SYS_STATE":
+            if src == (P.VEHICLE_SYSID, P.VEHICLE_COMPID):
+                st.landed = msg.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
         elif typ == "COMMAND_ACK":
             self._acks.setdefault(msg.command, []).append(msg)
 
@@ -214,20 +266,52 @@ class GroundStation:
         return predicate(self.state)
 
 
+def status_text(st: TelemetryState) -> str:
+    """The state part of a status line: armed, landed / crashed, the companion's
+    mode (only once its T3_MODE was heard), the motors (``o`` alive, ``X`` dead)."""
+    parts = ["armed" if st.armed else "disarmed"]
+    if st.crashed:
+        parts.append(f"CRASHED ({st.crash_text})" if st.crash_text else "CRASHED")
+    elif st.landed is not None:
+        parts.append("on the ground" if st.landed else "in the air")
+    if st.mode_seen:
+        parts.append(f"mode {P.MODE_NAMES.get(st.mode, st.mode)}")
+    else:
+        parts.append("companion: heard, no mode yet" if st.companion_seen else "companion: not heard")
+    parts.append(f"motors {''.join('o' if o else 'X' for o in st.motor_ok)}")
+    return "  ".join(parts)
+
+
 def monitor(url: str, rerun_mode: str = "spawn", airframe: str = "inverted",
             duration: float | None = None, tlog: str | None = None, out=sys.stdout) -> int:
     """Attach to a running vehicle on ``url`` and stream it to rerun until
-    Ctrl-C (or ``duration`` s of wall time). Returns a process exit code."""
+    Ctrl-C (or ``duration`` s of wall time). Returns a process exit code:
+    0 done, 2 the link or the rerun sink cannot be opened, 3 no vehicle heard."""
+    from mission.progress import ProgressLine
+    from mission.telemetry_rerun import RerunUnavailable
     from t3link.airframe import load_airframe
 
     af = load_airframe(airframe)
-    rt = RerunTelemetry(af, mode=rerun_mode, name="t3-mission monitor")
+    # the socket first: a port in use must fail before a viewer is spawned
+    try:
+        gcs = GroundStation(url, tlog=tlog)
+    except GroundStationError as exc:
+        print(f"t3-mission monitor: {exc}", file=sys.stderr)
+        return 2
+    try:
+        rt = RerunTelemetry(af, mode=rerun_mode, name="t3-mission monitor")
+    except (RerunUnavailable, OSError) as exc:
+        gcs.close()
+        print(f"t3-mission monitor: {exc}", file=sys.stderr)
+        return 2
+    gcs.on_frame = rt.log
+    gcs.on_text = lambda t, s: rt.event(t, s, "WARN" if ("fail" in s.lower() or "crash" in s.lower())
+                                        else "INFO")
     if rt.viewer_url:
         print(f"rerun web viewer: {rt.viewer_url}", file=out, flush=True)
-    gcs = GroundStation(url, tlog=tlog, on_frame=rt.log,
-                        on_text=lambda t, s: rt.event(t, s, "WARN" if "fail" in s.lower() else "INFO"))
     print(f"listening on {url} as a ground station (system {P.GCS_SYSID}); Ctrl-C to stop",
           file=out, flush=True)
+    line = ProgressLine(out)
     end = None if duration is None else time.monotonic() + duration
     last_print = 0.0
     try:
@@ -238,17 +322,17 @@ def monitor(url: str, rerun_mode: str = "spawn", airframe: str = "inverted",
             if now - last_print > 1.0 and gcs.state.vehicle_seen:
                 last_print = now
                 st = gcs.state
-                print(f"\rt {st.t:8.2f} s  pos ({st.position[0]:+.2f}, {st.position[1]:+.2f}, "
-                      f"{st.position[2]:+.2f}) m  {'armed' if st.armed else 'disarmed'}  "
-                      f"mode {P.MODE_NAMES.get(st.mode, st.mode)}  "
-                      f"motors {''.join('o' if o else 'X' for o in st.motor_ok)}",
-                      end="", file=out, flush=True)
+                line.update(f"t {st.t:8.2f} s  pos ({st.position[0]:+.2f}, {st.position[1]:+.2f}, "
+                            f"{st.position[2]:+.2f}) m  {status_text(st)}")
     except KeyboardInterrupt:
         pass
     finally:
-        print("", file=out)
+        line.end()
         gcs.close()
-        rt.close()
+        try:
+            rt.close()
+        except KeyboardInterrupt:
+            pass  # a second Ctrl-C while closing: the files may lack their last frames, no more
     if not gcs.state.vehicle_seen:
         print(f"no vehicle heard on {url}", file=sys.stderr)
         return 3

@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 from mission.metrics import ModeSwitch, wrap_angle  # noqa: E402
 from t3link.trajectory import Trajectory  # noqa: E402
 
-__all__ = ["plot_flight", "write_report", "format_summary", "format_table", "REF_COLOR",
+__all__ = ["plot_flight", "flight_figure", "as_flown", "write_report", "format_summary", "format_table", "REF_COLOR",
            "TRACK_COLOR"]
 
 REF_COLOR = "#d62728"  # red: reference
@@ -43,11 +43,28 @@ def plot_flight(truth: Mapping[str, np.ndarray], traj: Trajectory, path: str | P
                 failures: Sequence[tuple[float, int]] = (), switches: Sequence[ModeSwitch] = (),
                 title: str = "", window: tuple[float, float] | None = None,
                 attitude_ref: Mapping[str, np.ndarray] | None = None) -> Path:
-    """Write one figure (PNG, 150 dpi) of ``truth`` against ``traj``.
+    """Write one figure (PNG, 150 dpi) of ``truth`` against ``traj``
+    (:func:`flight_figure` draws it)."""
+    fig = flight_figure(truth, traj, failures, switches, title, window, attitude_ref)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def flight_figure(truth: Mapping[str, np.ndarray], traj: Trajectory,
+                  failures: Sequence[tuple[float, int]] = (), switches: Sequence[ModeSwitch] = (),
+                  title: str = "", window: tuple[float, float] | None = None,
+                  attitude_ref: Mapping[str, np.ndarray] | None = None):
+    """The figure (matplotlib ``Figure``) of ``truth`` against ``traj``.
 
     ``failures``: (t s, motor) per event; ``switches``: the companion's mode
     switches; ``window``: (t0, t1) s to zoom; ``attitude_ref``: optional
     columns t, roll, pitch (rad) of the controller's attitude target, drawn red.
+    A failure is a dashed black line; a mode switch a dotted green line with a
+    green triangle at the top and bottom of each panel, so that a switch 10 ms
+    after the failure (one line width on the page) still shows.
     """
     t = np.asarray(truth["t"])
     sel = np.ones_like(t, dtype=bool) if window is None else (t >= window[0]) & (t <= window[1])
@@ -56,7 +73,7 @@ def plot_flight(truth: Mapping[str, np.ndarray], traj: Trajectory, path: str | P
     ts = t[sel]
     ref = traj.sample(ts)
     fig = plt.figure(figsize=(15, 11), dpi=150)
-    gs = fig.add_gridspec(4, 12, hspace=0.55, wspace=1.6)
+    gs = fig.add_gridspec(4, 12, hspace=0.62, wspace=1.6)
     axes = []
 
     def panel(r, c0, c1, ylabel, name):
@@ -112,26 +129,33 @@ def plot_flight(truth: Mapping[str, np.ndarray], traj: Trajectory, path: str | P
                 ax.axvline(tf, color=FAIL_COLOR, ls="--", lw=0.9)
         for s in switches:
             if t0 <= s.t <= t1:
-                ax.axvline(s.t, color=SWITCH_COLOR, ls=":", lw=1.0)
-    for ax in axes[-2:] + axes[6:10]:
+                ax.axvline(s.t, color=SWITCH_COLOR, ls=":", lw=1.2)
+                # markers in axes coordinates (y 0 and 1): visible even on top of the failure line
+                ax.plot([s.t], [1.0], marker="v", ms=6, color=SWITCH_COLOR, clip_on=False,
+                        transform=ax.get_xaxis_transform(), ls="none")
+                ax.plot([s.t], [0.0], marker="^", ms=6, color=SWITCH_COLOR, clip_on=False,
+                        transform=ax.get_xaxis_transform(), ls="none")
+    for ax in axes:  # every row, not only the bottom ones: each panel is read on its own
         ax.set_xlabel("t [s]", fontsize=9)
-    # one legend for the figure
+    # one legend for the figure; the switch entry says how long after the failure it came
+    switch_label = "companion mode switch (▼▲)"
+    if failures and switches:
+        tf = min(f[0] for f in failures)
+        later = [s.t for s in switches if s.t >= tf - 1e-9]
+        if later:
+            switch_label += f", {(min(later) - tf) * 1000:.0f} ms after the failure"
     handles = [plt.Line2D([], [], color=REF_COLOR, label="reference"),
                plt.Line2D([], [], color=TRACK_COLOR, label="tracking"),
                plt.Line2D([], [], color="0.55", ls="--", label="thrust produced / F_max"),
                plt.Line2D([], [], color=FAIL_COLOR, ls="--", label="failure injected"),
-               plt.Line2D([], [], color=SWITCH_COLOR, ls=":", label="companion mode switch")]
+               plt.Line2D([], [], color=SWITCH_COLOR, ls=":", marker="v", label=switch_label)]
     fig.legend(handles=handles, loc="upper center", ncol=5, fontsize=9, frameon=False,
                bbox_to_anchor=(0.5, 0.955))
     if failures:
         sub = ", ".join(f"motor {m} at {tf:.2f} s" for tf, m in failures)
         title = f"{title}  —  failure: {sub}" if title else f"failure: {sub}"
     fig.suptitle(title, fontsize=12, y=0.985)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def _fmax(truth: Mapping[str, np.ndarray]) -> float:
@@ -202,6 +226,29 @@ def format_table(results: Sequence[Mapping[str, Any]], markdown: bool = False) -
                      + [fmt.format(*r) for r in body])
 
 
+def as_flown(scenario) -> list[str]:
+    """Sentences on what was flown that differ from the scenario file (``--fail-at``,
+    ``--duration``, ``--seed`` overrides), so the file's description is not read as
+    what happened. Empty when the run flew the file as written."""
+    raw = getattr(scenario, "raw", None) or {}
+    out = []
+    file_f = sorted((float(f.get("time", 0.0)), int(f.get("motor", 0)), str(f.get("type", "OFF")).upper())
+                    for f in raw.get("failures", []) if isinstance(f, Mapping))
+    flown = sorted((f.time, f.motor, f.type) for f in scenario.failures)
+    if file_f and [round(x[0], 9) for x in file_f] != [round(x[0], 9) for x in flown]:
+        was = ", ".join(f"motor {m} {t} at {tf:g} s" for tf, m, t in file_f)
+        now = ", ".join(f"motor {m} {t} at {tf:g} s" for tf, m, t in flown)
+        out.append(f"As flown: {now} (scenario file: {was}; moved by --fail-at).")
+    d = raw.get("duration")
+    if isinstance(d, (int, float)) and abs(float(d) - scenario.duration) > 1e-9:
+        out.append(f"As flown: {scenario.duration:g} s (scenario file: {float(d):g} s; "
+                   "changed by --duration).")
+    sd = raw.get("seed")
+    if isinstance(sd, int) and sd != scenario.seed:
+        out.append(f"As flown: seed {scenario.seed} (scenario file: {sd}; changed by --seed).")
+    return out
+
+
 def write_report(run_dir: str | Path, scenario, truth: Mapping[str, np.ndarray],
                  metrics: Mapping[str, Any], events: Sequence[Mapping[str, Any]] = (),
                  switches: Sequence[ModeSwitch] = (), files: Sequence[str] = (),
@@ -224,7 +271,11 @@ def write_report(run_dir: str | Path, scenario, truth: Mapping[str, np.ndarray],
                          title=f"{scenario.name}: the transition", window=w,
                          attitude_ref=attitude_ref)
         figs.append((f"Transition ({w[0]:.1f}–{w[1]:.1f} s)", p2.name))
-    lines = [f"# Run report: {scenario.name}", "", scenario.description or "", "",
+    flown = as_flown(scenario)
+    descr = scenario.description or ""
+    if flown:
+        descr = (f"Scenario file: {descr}" if descr else "") + "\n\n**" + " ".join(flown) + "**"
+    lines = [f"# Run report: {scenario.name}", "", descr, "",
              "| scenario | value |", "|---|---|",
              f"| airframe | {scenario.airframe} |", f"| duration | {scenario.duration:g} s |",
              f"| mode | {scenario.mode} |", f"| seed | {scenario.seed} |",
@@ -237,8 +288,8 @@ def write_report(run_dir: str | Path, scenario, truth: Mapping[str, np.ndarray],
               + (f" (crash at {metrics['crash_time']:.2f} s)" if metrics.get("crash_time") else ""), ""]
     for name, fn in figs:
         lines += [f"## {name}", "", f"![{name}]({fn})", ""]
-    lines += ["Red: reference; blue: tracking; dashed black: failure injected; dotted green: "
-              "companion mode switch. Motor panels: command (blue) and thrust produced / F_max (grey).", ""]
+    lines += ["Red: reference; blue: tracking; dashed black: failure injected; dotted green with "
+              "green triangles at the panel edges: companion mode switch. Motor panels: command (blue) and thrust produced / F_max (grey).", ""]
     if events:
         lines += ["## Events (vehicle)", "", "| t s | kind | instance | detail |", "|---|---|---|---|"]
         lines += [f"| {e['t']:.3f} | {e['kind']} | {e['instance']} | {e['detail']} |" for e in events]
@@ -250,6 +301,8 @@ def write_report(run_dir: str | Path, scenario, truth: Mapping[str, np.ndarray],
     if notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     if files:
+        # the figures and the report are written here, after the caller listed the folder
+        files = sorted(set(files) | {fn for _, fn in figs} | {"report.md"})
         lines += ["## Files", ""] + [f"- `{f}`" for f in files] + [""]
     out = run_dir / "report.md"
     out.write_text("\n".join(lines), encoding="utf-8")

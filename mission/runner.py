@@ -46,15 +46,16 @@ from typing import IO
 from t3link import protocol as P
 
 from mission.metrics import compute_metrics, load_events, load_truth
-from mission.monitor import GroundStation, mavlink
+from mission.monitor import GroundStation, mavlink, status_text
 from mission.reference import write_trajectory_file
 from mission.report import format_summary, write_report
 from mission.scenario import Scenario
-from mission.telemetry_rerun import RerunTelemetry
+from mission.progress import ProgressLine
+from mission.telemetry_rerun import RerunTelemetry, RerunUnavailable
 from sim_vehicle.truth_log import events_path
 from t3link.airframe import load_airframe
 
-__all__ = ["run_scenario", "RunResult", "RunError", "ProcessDied", "Child", "free_udp_port",
+__all__ = ["run_scenario", "RunResult", "RunError", "RunSetupError", "ProcessDied", "Child", "free_udp_port",
            "RUN_FILES"]
 
 RUN_FILES = ("truth.csv", "truth.events.csv", "companion.jsonl", "gcs.tlog", "telemetry.rrd",
@@ -65,6 +66,10 @@ MAV_CMD_INJECT_FAILURE = 420
 
 class RunError(RuntimeError):
     """The run could not complete; the message says why."""
+
+
+class RunSetupError(RunError):
+    """Nothing was started: the run folder or a sink cannot be made (a bad argument)."""
 
 
 class ProcessDied(RunError):
@@ -184,7 +189,13 @@ def run_scenario(sc: Scenario, runs_dir: str | Path = "runs", rerun: str | None 
     while run_dir is None and rd.exists():
         k += 1
         rd = Path(runs_dir) / f"{sc.name}-{stamp}-{k}"
-    rd.mkdir(parents=True, exist_ok=True)
+    try:
+        rd.mkdir(parents=True, exist_ok=True)
+        probe = rd / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise RunSetupError(f"cannot create the run folder {rd}: {exc.strerror or exc}") from None
     af = load_airframe(sc.airframe)
     lockstep = sc.mode == "lockstep"
     traj_file = write_trajectory_file(sc, rd / "trajectory.json")
@@ -193,11 +204,17 @@ def run_scenario(sc: Scenario, runs_dir: str | Path = "runs", rerun: str | None 
                                                "failures": [f.__dict__ for f in sc.failures]},
         indent=2, default=str) + "\n")
 
+    line = ProgressLine(out)  # in place on a terminal, one line per update in a log
+
     def say(msg: str) -> None:
+        line.end()
         print(msg, file=out, flush=True)
 
     gcs_port = free_udp_port()
-    rt = RerunTelemetry(af, mode=rerun, files=[rd / "telemetry.rrd"], name=f"{sc.name} {stamp}")
+    try:
+        rt = RerunTelemetry(af, mode=rerun, files=[rd / "telemetry.rrd"], name=f"{sc.name} {stamp}")
+    except RerunUnavailable as exc:
+        raise RunSetupError(str(exc)) from None
     if rt.viewer_url:
         say(f"rerun web viewer: {rt.viewer_url}")
     gcs = GroundStation(f"udpin:127.0.0.1:{gcs_port}", tlog=rd / "gcs.tlog",
@@ -321,10 +338,9 @@ def run_scenario(sc: Scenario, runs_dir: str | Path = "runs", rerun: str | None 
             if progress and now - last_progress >= 1.0:
                 last_progress = now
                 el = now - t_wall0
-                say(f"  t {st.t:6.1f}/{sc.duration:g} s  ({st.t / max(el, 1e-6):4.1f}x real time)  "
-                    f"pos ({st.position[0]:+.2f}, {st.position[1]:+.2f}, {st.position[2]:+.2f}) m  "
-                    f"mode {P.MODE_NAMES.get(st.mode, st.mode)}  "
-                    f"motors {''.join('o' if o else 'X' for o in st.motor_ok)}")
+                line.update(f"  t {st.t:6.1f}/{sc.duration:g} s  ({st.t / max(el, 1e-6):4.1f}x real "
+                            f"time)  pos ({st.position[0]:+.2f}, {st.position[1]:+.2f}, "
+                            f"{st.position[2]:+.2f}) m  {status_text(st)}")
     except (KeyboardInterrupt, _Stop):
         error = "aborted (Ctrl-C / SIGTERM)"
         raise KeyboardInterrupt from None
@@ -332,6 +348,7 @@ def run_scenario(sc: Scenario, runs_dir: str | Path = "runs", rerun: str | None 
         error = str(exc)
         raise
     finally:
+        line.end()
         # SIGINT lets t3link land and disarm when the vehicle still runs; after the end it just exits
         companion.stop(grace=3.0 if vehicle_done else 2.0, first=signal.SIGINT)
         vehicle.stop(grace=3.0)

@@ -97,16 +97,19 @@ class Scenario:
             first = self.first_failure_time
             if first is None:
                 raise ScenarioError(f"{self.name}: --fail-at given but the scenario has no failure")
-            if fail_at < 0:
-                raise ScenarioError(f"fail_at: must be >= 0 s, got {fail_at}")
+            # `not x >= 0` is also true for NaN: a NaN failure time would never fire
+            if isinstance(fail_at, bool) or not math.isfinite(fail_at) or not fail_at >= 0:
+                raise ScenarioError(f"fail_at: must be a finite number >= 0 s, got {fail_at}")
             shift = fail_at - first
             sc = dataclasses.replace(sc, failures=tuple(
                 dataclasses.replace(f, time=f.time + shift) for f in sc.failures))
         if duration is not None:
-            if not duration > 0:
-                raise ScenarioError(f"duration: must be > 0 s, got {duration}")
+            if isinstance(duration, bool) or not math.isfinite(duration) or not duration > 0:
+                raise ScenarioError(f"duration: must be a finite number > 0 s, got {duration}")
             sc = dataclasses.replace(sc, duration=float(duration))
         if seed is not None:
+            if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+                raise ScenarioError(f"seed: must be an integer >= 0, got {seed}")
             sc = dataclasses.replace(sc, seed=int(seed))
         if mode is not None:
             if mode not in MODES:

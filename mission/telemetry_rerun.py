@@ -28,6 +28,9 @@ URL is printed), ``save:FILE`` (an .rrd), and any number of extra files
 from __future__ import annotations
 
 import math
+import os
+import socket
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -40,10 +43,12 @@ import rerun.blueprint as rrb
 from t3link.airframe import Airframe
 from t3link.rotations import euler_to_quat, quat_to_euler
 
-__all__ = ["Frame", "RerunTelemetry", "blueprint", "parse_rerun_mode", "frames_from_truth",
-           "ENTITY_PATHS", "TIMELINE"]
+__all__ = ["Frame", "RerunTelemetry", "RerunUnavailable", "blueprint", "parse_rerun_mode",
+           "check_rerun_mode", "spawn_problem", "frames_from_truth", "ENTITY_PATHS", "TIMELINE",
+           "FLUSH_TIMEOUT"]
 
 TIMELINE = "vehicle_time"
+FLUSH_TIMEOUT = 3.0  # s: the longest close() waits for a sink (a dead live viewer must not hang a run)
 RED = (220, 40, 40)
 BLUE = (40, 80, 200)
 GREY = (120, 120, 120)
@@ -111,6 +116,40 @@ def parse_rerun_mode(mode: str) -> tuple[str, str | None]:
     raise ValueError(f"--rerun: expected spawn, serve or save:FILE, got {mode!r}")
 
 
+class RerunUnavailable(ValueError):
+    """The requested live sink cannot work here (e.g. ``spawn`` without a display)."""
+
+
+def spawn_problem(env: Mapping[str, str] | None = None) -> str | None:
+    """Why ``--rerun spawn`` cannot open a window here, or None. On Linux the
+    native viewer (winit) needs X11 (DISPLAY) or Wayland (WAYLAND_DISPLAY /
+    WAYLAND_SOCKET); without them it starts and exits at once."""
+    env = os.environ if env is None else env
+    if sys.platform.startswith("linux") and not any(
+            env.get(k) for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")):
+        return ("--rerun spawn needs a display (DISPLAY / WAYLAND_DISPLAY is not set); "
+                "use --rerun serve (web viewer) or --rerun save:FILE")
+    return None
+
+
+def _listening(port: int, host: str = "127.0.0.1") -> bool:
+    """A TCP server accepts on ``host:port`` right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.5)
+        return s.connect_ex((host, port)) == 0
+
+
+def check_rerun_mode(mode: str) -> tuple[str, str | None]:
+    """:func:`parse_rerun_mode` plus the checks that can be done before anything
+    starts (a display for ``spawn``). Raises ValueError with one clear line."""
+    kind, path = parse_rerun_mode(mode)
+    if kind == "spawn":
+        problem = spawn_problem()
+        if problem:
+            raise RerunUnavailable(problem)
+    return kind, path
+
+
 def blueprint() -> rrb.Blueprint:
     """The layout the viewer opens with: 3D view + event log | paper-like plots."""
     def ts(name: str, origin: str) -> rrb.TimeSeriesView:
@@ -152,6 +191,7 @@ class RerunTelemetry:
         self._next_path_t = -1e9
         self._path: list[np.ndarray] = []
         self._dead_logged: set[int] = set()
+        self._warned: set[str] = set()
         self.rec = rr.RecordingStream("t3link", make_default=False)
         self.rec.send_recording_name(name)
         sinks = [rr.FileSink(str(f)) for f in files]
@@ -162,9 +202,25 @@ class RerunTelemetry:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
             sinks.append(rr.FileSink(path))
         elif kind == "spawn":
-            # start a native viewer (detached) and stream to its gRPC port
-            rr.spawn(port=grpc_port or 9876, connect=False)
-            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{grpc_port or 9876}/proxy"))
+            problem = spawn_problem()
+            if problem:
+                raise RerunUnavailable(problem)
+            # start a native viewer (detached) for *this* recording: the module-level rr.spawn
+            # without recording= looks at the global recording, which nobody rr.init'ed, and
+            # silently does nothing. The viewer listens on `port`; our GrpcSink streams to it
+            # (set_sinks below replaces any sink spawn(connect=True) would have added).
+            port = grpc_port or 9876
+            exe = Path(sys.executable).with_name("rerun")
+            rr.spawn(port=port, connect=False, recording=self.rec,
+                     executable_path=str(exe) if exe.exists() else None)
+            # spawn() waits (a few s) for the viewer to listen; one that died at once (no usable
+            # display, no GPU) is reported here, and the run goes on with its files only
+            if _listening(port):
+                sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+            else:
+                self._warn(f"rerun: the spawned viewer is not listening on port {port} (it could "
+                           "not open a window?); going on without a live viewer, the files are "
+                           "written")
         elif kind == "serve":
             port = grpc_port or 9876
             sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port))
@@ -287,15 +343,30 @@ class RerunTelemetry:
             rec.log("world/path", rr.LineStrips3D([np.array(self._path)], radii=0.004, colors=[BLUE]))
         return True
 
-    def flush(self) -> None:
-        self.rec.flush()
-
-    def close(self) -> None:
-        """Flush and close every sink (files get their footer)."""
+    def flush(self, timeout: float = FLUSH_TIMEOUT) -> None:
+        """Flush at most ``timeout`` s; a sink that cannot take the data (a live
+        viewer that died or never started) is reported once, never waited on."""
         try:
-            self.rec.flush()
+            self.rec.flush(timeout_sec=timeout)
+        except Exception as exc:  # rerun raises RuntimeError on a timeout or a dead gRPC peer
+            self._warn(f"rerun: the live viewer did not take the data ({exc}); "
+                       "the files are written anyway")
+
+    def close(self, timeout: float = FLUSH_TIMEOUT) -> None:
+        """Flush (bounded by ``timeout`` s) and close every sink (files get their
+        footer). Never blocks for ever and never raises for a dead live viewer."""
+        try:
+            self.flush(timeout)
         finally:
-            self.rec.disconnect()
+            try:
+                self.rec.disconnect()  # gives a gRPC sink that never connected ~5 s, then drops it
+            except Exception as exc:
+                self._warn(f"rerun: closing the sinks failed: {exc}")
+
+    def _warn(self, msg: str) -> None:
+        if msg not in self._warned:
+            self._warned.add(msg)
+            print(f"warning: {msg}", file=sys.stderr, flush=True)
 
 
 def frames_from_truth(truth: Mapping[str, np.ndarray], traj=None,

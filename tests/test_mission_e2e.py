@@ -154,3 +154,25 @@ def test_campaign_in_process(tmp_path):
     assert data["aggregate"]["cases"] == 2
     assert "| run |" in (cdir / "campaign.md").read_text()
     assert "survival" in buf.getvalue()
+
+
+def test_campaign_progress_is_per_case_and_latency_in_ms(tmp_path):
+    """Each progress line gives that case's own seconds (not the running total), and the
+    aggregate table gives the detection latency in ms like the case table."""
+    import io
+
+    from mission.campaign import run_campaign
+    buf = io.StringIO()
+    t0 = time.monotonic()
+    run_campaign([1, 3, 4], 1, (2.0, 2.5), after=2.0, seed=3, out=tmp_path, airborne=True, stream=buf)
+    total = time.monotonic() - t0
+    secs = [float(m) for m in re.findall(r"\((\d+\.\d) s\)\s*$", buf.getvalue(), re.M)]
+    assert len(secs) == 3, buf.getvalue()
+    # per-case times add up to at most the whole; running totals (a, a+b, a+b+c) add up to more
+    assert sum(secs) <= total + 0.3, (secs, total)
+    (cdir,) = tmp_path.glob("campaign-*")
+    md = (cdir / "campaign.md").read_text()
+    row = next(ln for ln in md.splitlines() if ln.startswith("| detection latency [ms]"))
+    assert "| 30 |" in row  # the goal, 0.030 s, in ms
+    med = float(row.split("|")[2])
+    assert 1.0 <= med <= 100.0, row  # ms, not 0.01 s

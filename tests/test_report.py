@@ -78,3 +78,38 @@ def test_summary_and_table(flown):
     assert len(tab.splitlines()) == 4
     md = format_table([{"label": "a", "metrics": m}], markdown=True)
     assert md.startswith("| run |") and md.count("\n") == 2
+
+
+def test_report_describes_what_was_flown_and_lists_the_figures(flown, tmp_path):
+    """--fail-at moves the failure: the report says so next to the file's description, and its
+    Files list names the figures written after the caller listed the folder."""
+    _, sc, truth, events = flown
+    moved = sc.with_overrides(fail_at=1.2)
+    m = compute_metrics(truth, moved.trajectory, events, [ModeSwitch(1.51, 1, (2,))])
+    text = write_report(tmp_path, moved, truth, m, events, [ModeSwitch(1.51, 1, (2,))],
+                        files=["truth.csv", "metrics.json"]).read_text()
+    assert "As flown: motor 2 OFF at 1.2 s (scenario file: motor 2 OFF at 1.5 s; moved by --fail-at)" in text
+    files = text.split("## Files")[1]
+    for name in ("flight.png", "transition.png", "report.md", "truth.csv"):
+        assert f"`{name}`" in files, name
+
+
+def test_figure_labels_every_row_and_shows_the_switch(flown):
+    """Every panel has a `t [s]` x label; the mode switch 10 ms after the failure has its own
+    markers and a legend entry giving the latency."""
+    import matplotlib.pyplot as plt
+
+    from mission.report import flight_figure
+    _, sc, truth, _ = flown
+    fig = flight_figure(truth, sc.trajectory, [(1.5, 2)], [ModeSwitch(1.51, 1, (2,))])
+    try:
+        axes = [ax for ax in fig.axes if ax.get_title()]
+        assert len(axes) == 12
+        assert all(ax.get_xlabel() == "t [s]" for ax in axes), [ax.get_title() for ax in axes
+                                                                 if ax.get_xlabel() != "t [s]"]
+        legend = " ".join(t.get_text() for lg in fig.legends for t in lg.get_texts())
+        assert "10 ms after the failure" in legend
+        markers = [ln for ln in axes[0].get_lines() if ln.get_marker() in ("v", "^")]
+        assert len(markers) == 2
+    finally:
+        plt.close(fig)

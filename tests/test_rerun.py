@@ -119,3 +119,41 @@ def test_monitor_attaches_to_a_running_vehicle(tmp_path):
     ents = rrd_entities(rrd)
     assert "/world/vehicle/tp" in ents and "/plots/position/z/track" in ents
     assert (tmp_path / "m.tlog").stat().st_size > 1000
+
+
+def test_spawn_without_display_is_one_clear_error(monkeypatch):
+    """No DISPLAY / WAYLAND_DISPLAY: spawn is refused up front with a hint, nothing starts."""
+    from mission.telemetry_rerun import RerunUnavailable, check_rerun_mode, spawn_problem
+    for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(k, raising=False)
+    assert "use --rerun serve" in spawn_problem()
+    assert spawn_problem({"DISPLAY": ":0"}) is None
+    with pytest.raises(RerunUnavailable, match="needs a display"):
+        check_rerun_mode("spawn")
+    assert check_rerun_mode("serve") == ("serve", None)
+    with pytest.raises(RerunUnavailable, match="needs a display"):
+        RerunTelemetry(load_airframe("inverted"), mode="spawn")
+
+
+def test_spawn_with_a_viewer_that_dies_never_hangs(monkeypatch, tmp_path, capfd):
+    """A display that does not exist (DISPLAY=:97): the viewer rerun spawns for our recording
+    exits at once; the telemetry warns once, keeps writing its file and closes in bounded
+    time (before the fix close() blocked in flush or raised)."""
+    import socket
+    import time
+
+    from mission.telemetry_rerun import Frame
+    monkeypatch.setenv("DISPLAY", ":97")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rrd = tmp_path / "t.rrd"
+    rt = RerunTelemetry(load_airframe("inverted"), mode="spawn", files=[rrd], grpc_port=port)
+    for i in range(200):
+        rt.log(Frame(t=i * 0.02, position=np.array([0.0, 0.0, -1.0]),
+                     quaternion=np.array([1.0, 0.0, 0.0, 0.0])))
+    t0 = time.monotonic()
+    rt.close()
+    assert time.monotonic() - t0 < 12.0
+    assert "warning: rerun:" in capfd.readouterr().err
+    assert "/plots/position/z/track" in rrd_entities(rrd)

@@ -166,3 +166,14 @@ def test_cli_bad_and_missing_scenario(tmp_path, capsys):
     assert main(["run", "paper-flight-1", "--rerun", "browser"]) == 2
     assert main(["list"]) == 0
     assert "paper-flight-2" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("kw,needle", [
+    ({"fail_at": float("nan")}, "fail_at: must be a finite number >= 0"),
+    ({"fail_at": float("inf")}, "fail_at: must be a finite number >= 0"),
+    ({"duration": float("nan")}, "duration: must be a finite number > 0"),
+    ({"seed": -3}, "seed: must be an integer >= 0"),
+])
+def test_overrides_refuse_non_finite_and_negative(kw, needle):
+    with pytest.raises(ScenarioError, match=needle):
+        load_scenario("motor3").with_overrides(**kw)
