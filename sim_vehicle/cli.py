@@ -12,7 +12,6 @@ import math
 import re
 import signal
 import sys
-import warnings
 
 __all__ = ["main", "build_parser", "parse_failure", "parse_vector"]
 
@@ -38,6 +37,18 @@ whoever writes to it. Clients listen: pymavlink 'udpin:0.0.0.0:14550', MAVProxy
 and the lockstep protocol: docs/mavlink.md.
 """
 
+# argparse's own usage line cannot show the subcommand (main() dispatches it before parsing)
+_USAGE = """sim-vehicle [options]
+       sim-vehicle replay INPUTS.csv --out STATES.csv [replay options]"""
+
+_DESCRIPTION = """\
+Simulated T³-Multirotor (SITL): multibody physics, actuators, sensors and failure
+injection behind a MAVLink 2 endpoint over UDP.
+
+  sim-vehicle [options]      run the vehicle (options below)
+  sim-vehicle replay ...     open-loop replay of recorded thrusts and torques from a CSV,
+                             no MAVLink (its options: sim-vehicle replay --help)"""
+
 _FAIL_RE = re.compile(r"^motor([0-4])(?::(off|ok))?@([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)$")
 
 
@@ -48,7 +59,10 @@ def parse_failure(text: str):
     if not m:
         raise argparse.ArgumentTypeError(
             f"{text!r}: expected motorN[:off|:ok]@SECONDS with N in 1..4 (0 = all), e.g. motor2@26.0")
-    return ScheduledFailure(float(m.group(3)), int(m.group(1)), ok=(m.group(2) == "ok"))
+    t = float(m.group(3))
+    if not math.isfinite(t):  # '1e999' matches the pattern and is inf
+        raise argparse.ArgumentTypeError(f"{text!r}: the time must be a finite number of seconds ≥ 0")
+    return ScheduledFailure(t, int(m.group(1)), ok=(m.group(2) == "ok"))
 
 
 def parse_vector(n: int, what: str):
@@ -70,6 +84,26 @@ def _address(text: str):
         return parse_address(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
+    return v
+
+
+def _origin(text: str) -> tuple[float, float, float]:
+    """'LAT,LON,ALT' (deg, deg, m): latitude in [-90, 90], longitude in [-180, 180]."""
+    lat, lon, alt = parse_vector(3, "lat,lon,alt in deg,deg,m")(text)
+    if not -90.0 <= lat <= 90.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: latitude {lat:g}° must be within ±90°")
+    if not -180.0 <= lon <= 180.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: longitude {lon:g}° must be within ±180°")
+    return lat, lon, alt
 
 
 def _positive(text: str) -> float:
@@ -106,24 +140,24 @@ def _param(text: str) -> tuple[str, float]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sim-vehicle", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_EPILOG,
-        description="Simulated T³-Multirotor (SITL): multibody physics, actuators, sensors and "
-                    "failure injection behind a MAVLink 2 endpoint over UDP. "
-                    "Subcommand: 'sim-vehicle replay ...' (open-loop replay of an input CSV).")
+        usage=_USAGE, description=_DESCRIPTION)
     g = p.add_argument_group("vehicle")
     g.add_argument("--airframe", default="inverted", metavar="inverted|upright|PATH",
                    help="airframe TOML: a shipped name or a file path (default: inverted)")
     g.add_argument("--seed", type=_seed, default=0, help="seed of every noise source (default 0)")
     g.add_argument("--start", type=parse_vector(3, "x,y,z in m, NED"), metavar="X,Y,Z",
                    help="start position, m NED (default 0,0,0 on the ground; 0,0,-1.5 with --airborne)")
-    g.add_argument("--yaw", type=float, default=0.0, metavar="DEG", help="start heading, degrees (default 0)")
+    g.add_argument("--yaw", type=_finite, default=0.0, metavar="DEG", help="start heading, degrees (default 0)")
     g.add_argument("--airborne", action="store_true",
                    help="start hovering in the air, armed, hover thrust spinning (needs z < 0)")
     g.add_argument("--fail", type=parse_failure, action="append", default=[], metavar="motorN[:off|:ok]@T",
                    help="schedule a motor failure (or restore with :ok) at vehicle time T s; repeatable")
     g.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="set a vehicle parameter at start, e.g. SYS_FAILURE_EN=0, COM_OVR_TIMEOUT=0.5; repeatable")
-    g.add_argument("--origin", type=parse_vector(3, "lat,lon,alt in deg,deg,m"), metavar="LAT,LON,ALT",
-                   help="geodetic origin for GLOBAL_POSITION_INT (default 47.397742,8.545594,488)")
+    g.add_argument("--origin", type=_origin, metavar="LAT,LON,ALT",
+                   help="geodetic origin for GLOBAL_POSITION_INT, deg,deg,m; latitude within ±90, "
+                        "longitude within ±180 (default 47.397742,8.545594,488; "
+                        "a negative latitude needs '=': --origin=-33.9,151.2,0)")
     t = p.add_argument_group("time")
     t.add_argument("--lockstep", action="store_true",
                    help="advance one IMU sample per SET_ACTUATOR_CONTROL_TARGET answering it "
@@ -174,23 +208,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"argument --start: z = {start[2]:g} m must be 0 (on the ground) without --airborne")
 
     # heavy imports only after the arguments are known to be good (fast --help and errors)
-    from t3link.airframe import AirframeError, load_airframe
+    from t3link.airframe import AirframeError, format_airframe_warnings, load_airframe
     from sim_vehicle.mavlink_endpoint import VehicleEndpoint
     from sim_vehicle.messages import Origin
     from sim_vehicle.params import ParamError
     from sim_vehicle.truth_log import TruthLog
     from sim_vehicle.vehicle import Vehicle
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
+    try:
+        with format_airframe_warnings("sim-vehicle", stream=sys.stdout, show=say is not None):
             af = load_airframe(args.airframe)
-        except AirframeError as exc:
-            print(f"sim-vehicle: error: {exc}", file=sys.stderr)
-            return 2
-    if say is not None:
-        for w in caught:
-            say(f"warning: {w.message}")
+    except AirframeError as exc:
+        print(f"sim-vehicle: error: {exc}", file=sys.stderr)
+        return 2
 
     vehicle = Vehicle(af, seed=args.seed, position=start, yaw=math.radians(args.yaw), airborne=args.airborne)
     outputs = [args.gcs, args.companion, *args.out]

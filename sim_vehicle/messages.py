@@ -159,9 +159,13 @@ def build_local_position_ned(s: Snapshot) -> mav.MAVLink_local_position_ned_mess
 
 
 def geodetic(north: float, east: float, origin: Origin = Origin()) -> tuple[float, float]:
-    """(lat, lon) in degrees of a local NED point (m), flat-earth around ``origin``."""
+    """(lat, lon) in degrees of a local NED point (m), flat-earth around ``origin``;
+    lon wrapped to [−180, 180): east of 180° is −180°, and next to a pole (cos lat → 0,
+    where every longitude is the same place) the int32 degE7 field cannot overflow."""
     lat = origin.lat + math.degrees(north / EARTH_RADIUS)
     lon = origin.lon + math.degrees(east / (EARTH_RADIUS * math.cos(math.radians(origin.lat))))
+    if not -180.0 <= lon < 180.0:  # only then: in range the value stays bit for bit
+        lon = (lon + 180.0) % 360.0 - 180.0
     return lat, lon
 
 

@@ -34,7 +34,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from t3link.airframe import Airframe, AirframeError, load_airframe
+from t3link.airframe import Airframe, AirframeError, format_airframe_warnings, load_airframe
 from sim_vehicle import dynamics as dyn
 
 __all__ = ["replay", "read_inputs", "write_states", "parse_init", "main", "ReplayError",
@@ -50,21 +50,32 @@ class ReplayError(ValueError):
     """Bad replay input (file, columns, values or options); the message says which."""
 
 
-def _check_inputs(inputs: np.ndarray, source: str = "inputs") -> np.ndarray:
+def _check_inputs(inputs: np.ndarray, source: str = "inputs",
+                  lines: Sequence[int] | None = None) -> np.ndarray:
+    """Validate an N×7 input array. ``lines`` (the file line of each row, the header being
+    line 1) makes the messages say "line N of FILE"; without it they say "row N" (1-based)."""
     arr = np.asarray(inputs, dtype=float)
     if arr.ndim != 2 or arr.shape[1] != len(INPUT_COLUMNS):
         raise ReplayError(f"{source}: expected an (N, 7) array of {','.join(INPUT_COLUMNS)}, got shape {arr.shape}")
     if arr.shape[0] < 1:
         raise ReplayError(f"{source}: no input rows")
+
+    def count(r: int) -> str:  # one way of counting: file lines, else array rows from 1
+        return f"line {lines[r]}" if lines is not None else f"row {r + 1}"
+
+    def where(r: int) -> str:
+        return f"{count(r)} of {source}"
+
     bad = ~np.isfinite(arr)
     if bad.any():
-        r, c = np.argwhere(bad)[0]
-        raise ReplayError(f"{source}: row {r + 1}, column '{INPUT_COLUMNS[c]}' is {arr[r, c]} (NaN or infinite)")
+        r, c = (int(i) for i in np.argwhere(bad)[0])
+        raise ReplayError(f"{where(r)}, column '{INPUT_COLUMNS[c]}': {float(arr[r, c])} (NaN or infinite)")
     dt = np.diff(arr[:, 0])
     if (dt <= 0).any():
         r = int(np.argmax(dt <= 0)) + 1
-        raise ReplayError(f"{source}: t must increase strictly; row {r + 1} has t = {arr[r, 0]!r} "
-                          f"after t = {arr[r - 1, 0]!r}")
+        t, t_before = float(arr[r, 0]), float(arr[r - 1, 0])  # plain floats: repr is the shortest exact form
+        raise ReplayError(f"{where(r)}: t must increase strictly; t = {t!r} comes after t = {t_before!r} "
+                          f"({count(r - 1)})")
     return arr
 
 
@@ -164,27 +175,23 @@ def read_inputs(path: str | os.PathLike) -> np.ndarray:
             raise ReplayError(f"{path}: missing column(s) {', '.join(missing)} "
                               f"(header has {', '.join(header)}; need {','.join(INPUT_COLUMNS)})")
         idx = [header.index(c) for c in INPUT_COLUMNS]
-        rows = []
-        for lineno, rec in enumerate(reader, start=2):
+        rows, lines = [], []
+        for lineno, rec in enumerate(reader, start=2):  # the header is line 1
             if not rec or all(not f.strip() for f in rec):
                 continue
             if len(rec) < len(header):
-                raise ReplayError(f"{path}: line {lineno} has {len(rec)} fields, the header {len(header)}")
+                raise ReplayError(f"line {lineno} of {path}: {len(rec)} fields, the header has {len(header)}")
             vals = []
             for c, i in zip(INPUT_COLUMNS, idx):
                 try:
                     vals.append(float(rec[i]))
                 except ValueError:
-                    raise ReplayError(f"{path}: line {lineno}, column '{c}': not a number: {rec[i]!r}") from None
+                    raise ReplayError(f"line {lineno} of {path}, column '{c}': not a number: {rec[i]!r}") from None
             rows.append(vals)
+            lines.append(lineno)
     if not rows:
         raise ReplayError(f"{path}: no data rows after the header")
-    arr = np.array(rows)
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        r, c = np.argwhere(bad)[0]
-        raise ReplayError(f"{path}: data row {r + 1}, column '{INPUT_COLUMNS[c]}' is {arr[r, c]} (NaN or infinite)")
-    return _check_inputs(arr, str(path))
+    return _check_inputs(np.array(rows), str(path), lines)
 
 
 def write_states(path: str | os.PathLike, states: np.ndarray) -> None:
@@ -196,9 +203,20 @@ def write_states(path: str | os.PathLike, states: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
+def _positive(text: str) -> float:
+    """argparse type: a finite number > 0 (else exit 2 naming the option)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return v
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="sim-vehicle replay",
+        prog="sim-vehicle replay", usage="sim-vehicle replay INPUTS.csv --out STATES.csv [options]",
         description="Open-loop replay of rotor thrusts and servo torques through the T³ plant "
                     "(ideal actuators, no sensors, no ground; start at rest, level, at (0,0,-10) m NED).",
         epilog="Input columns: t,F1,F2,F3,F4,tau_r,tau_p (s, N, N m); each row holds until the next, the "
@@ -208,8 +226,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--airframe", default="inverted",
                     help="shipped airframe name (inverted, upright) or a TOML file (default: inverted)")
     ap.add_argument("--out", required=True, help="output CSV file (states)")
-    ap.add_argument("--rate", type=float, default=100.0, help="output rate, Hz (default 100)")
-    ap.add_argument("--dt", type=float, default=1e-3, help="largest integrator step, s (default 0.001)")
+    ap.add_argument("--rate", type=_positive, default=100.0, help="output rate, Hz (default 100)")
+    ap.add_argument("--dt", type=_positive, default=1e-3, help="largest integrator step, s (default 0.001)")
     ap.add_argument("--init", default=None, help="initial joint angles, e.g. alpha_r=-0.53,alpha_p=0 (rad)")
     return ap
 
@@ -221,7 +239,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         init = parse_init(args.init)
         inputs = read_inputs(args.inputs)
         try:
-            af = load_airframe(args.airframe)
+            with format_airframe_warnings("sim-vehicle replay"):  # one line, not Python's two per doubt
+                af = load_airframe(args.airframe)
         except AirframeError as exc:
             raise ReplayError(str(exc)) from None
         states = replay(inputs, af, dt=args.dt, rate=args.rate, init=init)

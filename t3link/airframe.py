@@ -22,7 +22,7 @@ from typing import Any
 __all__ = [
     "Airframe", "RotorParams", "ServoParams", "ImuParams", "MocapParams",
     "AirframeError", "AirframeWarning", "load_airframe", "airframe_from_dict",
-    "SHIPPED_AIRFRAMES", "airframe_path",
+    "SHIPPED_AIRFRAMES", "airframe_path", "format_airframe_warnings",
 ]
 
 AIRFRAME_DIR = Path(__file__).parent / "airframes"
@@ -238,3 +238,46 @@ def airframe_from_dict(data: dict, source: str = "airframe") -> Airframe:
 
 def _as_dict(af: Airframe) -> dict:
     return {f.name: getattr(af, f.name) for f in dataclasses.fields(af)}
+
+
+def format_airframe_warnings(prog: str, stream=None, show: bool = True):
+    """Context manager for a command's airframe load: the :class:`AirframeWarning` doubts raised
+    inside are said once, as ONE line ``"{prog}: warning: …"`` on ``stream`` (default stderr)
+    when the block ends, instead of Python's per-warning lines quoting the source line.
+    Table II's J_T and J_F doubts merge into one sentence; a repeated doubt is said once.
+    ``show=False`` (a ``--quiet`` command) drops them. Other warnings pass through unchanged.
+    """
+    import contextlib
+    import re
+    import sys
+
+    triangle = re.compile(r"^(?P<src>.*): inertia '(?P<key>[^']+)' = (?P<val>\[[^\]]*\]) "
+                          r"violates the triangle inequality")
+
+    def one_line(texts: list[str]) -> str:
+        found = [triangle.match(t) for t in texts]
+        ms = [m for m in found if m]
+        if len(ms) > 1 and len({m["src"] for m in ms}) == 1:  # one file, several inertias
+            merged = (f"{ms[0]['src']}: inertias "
+                      + " and ".join(f"{m['key']} = {m['val']}" for m in ms)
+                      + " violate the triangle inequality (no rigid body has them); "
+                        "the simulator accepts them, other engines will not")
+            texts = [merged] + [t for t, m in zip(texts, found) if not m]
+        return "; ".join(texts)
+
+    @contextlib.contextmanager
+    def collect():
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", AirframeWarning)
+            yield
+        texts = []
+        for w in caught:
+            if issubclass(w.category, AirframeWarning):
+                if str(w.message) not in texts:
+                    texts.append(str(w.message))
+            else:  # not ours: hand it back to whatever the filters say
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+        if texts and show:
+            print(f"{prog}: warning: {one_line(texts)}", file=stream or sys.stderr, flush=True)
+
+    return collect()

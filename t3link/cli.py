@@ -17,9 +17,8 @@ import logging
 import math
 import signal
 import sys
-import warnings
 
-from t3link.airframe import AirframeError, AirframeWarning, load_airframe
+from t3link.airframe import AirframeError, format_airframe_warnings, load_airframe
 
 __all__ = ["main", "build_parser", "load_controller"]
 
@@ -40,6 +39,23 @@ def _triple(text: str) -> tuple[float, float, float]:
     return vals  # type: ignore[return-value]
 
 
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
+    return v
+
+
+def _positive(text: str) -> float:
+    v = _finite(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="t3link", formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -57,16 +73,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectory", metavar="FILE",
                    help="follow this reference trajectory (t3link.trajectory JSON/TOML, vehicle time) "
                         "instead of take-off + hold; --hold and --yaw are then ignored")
-    p.add_argument("--yaw", type=float, default=0.0, metavar="DEG", help="hold heading, degrees (default 0)")
+    p.add_argument("--yaw", type=_finite, default=0.0, metavar="DEG", help="hold heading, degrees (default 0)")
     p.add_argument("--lockstep", action="store_true",
                    help="the vehicle runs in lockstep (steps when a sample is answered)")
     p.add_argument("--log", metavar="FILE", help="write the companion's JSONL log here")
-    p.add_argument("--duration", type=float, metavar="S",
-                   help="land after S seconds of vehicle time (default: fly until Ctrl-C)")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
-                   help="give up if no vehicle is heard within S seconds (default 10)")
-    p.add_argument("--climb-speed", type=float, default=0.5, metavar="M/S", help="mean take-off speed")
-    p.add_argument("--land-speed", type=float, default=0.3, metavar="M/S", help="mean landing speed")
+    p.add_argument("--duration", type=_positive, metavar="S",
+                   help="land after S > 0 seconds of vehicle time (default: fly until Ctrl-C)")
+    p.add_argument("--timeout", type=_positive, default=10.0, metavar="S",
+                   help="give up if no vehicle is heard within S > 0 seconds (default 10)")
+    p.add_argument("--climb-speed", type=_positive, default=0.5, metavar="M/S",
+                   help="mean take-off speed, m/s (default %(default)s)")
+    p.add_argument("--land-speed", type=_positive, default=0.3, metavar="M/S",
+                   help="mean landing speed, m/s (default %(default)s)")
     p.add_argument("--controller", default=DEFAULT_CONTROLLER, metavar="MODULE:CLASS",
                    help="controller class, constructed with the airframe (default %(default)s)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -101,8 +119,7 @@ def main(argv=None) -> int:
     from t3link.link.errors import ArmDenied, BadUrlError, LinkError, NoVehicleError
 
     try:
-        with warnings.catch_warnings():  # Table II's inertias: the simulator's concern, not ours
-            warnings.simplefilter("ignore", AirframeWarning)
+        with format_airframe_warnings("t3link"):  # one line, not Python's two per doubt
             airframe = load_airframe(args.airframe)
     except AirframeError as exc:
         return _fail(EXIT_USAGE, str(exc))
