@@ -12,6 +12,7 @@ import math
 import re
 import signal
 import sys
+from t3link.argtypes import finite as _finite, positive as _positive
 
 __all__ = ["main", "build_parser", "parse_failure", "parse_vector"]
 
@@ -86,16 +87,6 @@ def _address(text: str):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
-    return v
-
-
 def _origin(text: str) -> tuple[float, float, float]:
     """'LAT,LON,ALT' (deg, deg, m): latitude in [-90, 90], longitude in [-180, 180]."""
     lat, lon, alt = parse_vector(3, "lat,lon,alt in deg,deg,m")(text)
@@ -104,16 +95,6 @@ def _origin(text: str) -> tuple[float, float, float]:
     if not -180.0 <= lon <= 180.0:
         raise argparse.ArgumentTypeError(f"{text!r}: longitude {lon:g}° must be within ±180°")
     return lat, lon, alt
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return v
 
 
 def _seed(text: str) -> int:

@@ -36,6 +36,7 @@ import numpy as np
 
 from t3link.airframe import Airframe, AirframeError, format_airframe_warnings, load_airframe
 from sim_vehicle import dynamics as dyn
+from t3link.argtypes import positive as _positive
 
 __all__ = ["replay", "read_inputs", "write_states", "parse_init", "main", "ReplayError",
            "INPUT_COLUMNS", "OUTPUT_COLUMNS", "START_POSITION"]
@@ -201,17 +202,6 @@ def write_states(path: str | os.PathLike, states: np.ndarray) -> None:
     tmp = path.with_name(path.name + ".part")
     np.savetxt(tmp, states, delimiter=",", header=",".join(OUTPUT_COLUMNS), comments="", fmt="%.12g")
     os.replace(tmp, path)
-
-
-def _positive(text: str) -> float:
-    """argparse type: a finite number > 0 (else exit 2 naming the option)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return v
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -19,6 +19,7 @@ import signal
 import sys
 
 from t3link.airframe import AirframeError, format_airframe_warnings, load_airframe
+from t3link.argtypes import finite as _finite, positive as _positive
 
 __all__ = ["main", "build_parser", "load_controller"]
 
@@ -37,23 +38,6 @@ def _triple(text: str) -> tuple[float, float, float]:
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise argparse.ArgumentTypeError(f"expected 3 finite numbers x,y,z (m, NED), got {text!r}")
     return vals  # type: ignore[return-value]
-
-
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
-    return v
-
-
-def _positive(text: str) -> float:
-    v = _finite(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return v
 
 
 def build_parser() -> argparse.ArgumentParser:
