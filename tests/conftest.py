@@ -132,3 +132,31 @@ def sim_vehicle(tmp_path_factory):
     yield start
     for p in procs:
         p.stop(signal.SIGTERM, timeout=5)
+
+
+def open_loop_truth(path: Path, seconds: float, fail_at: float, seed: int = 0, cut_command: bool = False):
+    """Fly the Table II vehicle open loop at hover thrust from (0, 0, −1.5) m, stop motor 2 at
+    ``fail_at`` s and write the ground truth to ``path`` (truth.csv + events). Synthetic data
+    for the metrics, report and rerun tests: the open-loop vehicle tips over after the failure.
+    ``cut_command`` also zeroes motor 2's command 20 ms later, as a detector would."""
+    import numpy as np
+
+    from sim_vehicle.truth_log import TruthLog
+    from sim_vehicle.vehicle import Vehicle
+    from t3link.airframe import load_airframe
+
+    af = load_airframe("inverted")
+    v = Vehicle(af, seed=seed, position=(0, 0, -1.5), airborne=True)
+    log = TruthLog(path, rate=250)
+    hover = np.full(4, af.hover_thrust / af.F_max)
+    for k in range(int(seconds * af.imu.rate_hz)):
+        if k == int(fail_at * af.imu.rate_hz):
+            v.inject_failure(2)
+        cmd = hover.copy()
+        if cut_command and v.t > fail_at + 0.02:
+            cmd[1] = 0.0
+        v.set_command(cmd, [0.0, 0.0])
+        v.step_sample()
+        log.update(v)
+    log.close()
+    return path

@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from mission.metrics import ModeSwitch, compute_metrics, load_events, load_truth, wrap_angle
-from sim_vehicle.truth_log import TruthLog, events_path
-from sim_vehicle.vehicle import Vehicle
-from t3link.airframe import load_airframe
+from sim_vehicle.truth_log import events_path
 from t3link.trajectory import Trajectory
+from conftest import open_loop_truth
 
 HOVER = Trajectory({"z": -1.5})
 
@@ -82,17 +81,7 @@ def test_no_failure_counts_every_switch_as_false_alarm():
 def test_on_real_truth_log(tmp_path):
     """An uncontrolled vehicle hovering open loop loses motor 2: it tilts past 80° and crashes;
     the metrics read that from the files sim_vehicle writes."""
-    af = load_airframe("inverted")
-    v = Vehicle(af, seed=3, position=(0, 0, -1.5), airborne=True)
-    log = TruthLog(tmp_path / "truth.csv", rate=250)
-    hover = np.full(4, af.hover_thrust / af.F_max)
-    for k in range(int(3.0 * af.imu.rate_hz)):
-        if k == int(1.0 * af.imu.rate_hz):
-            v.inject_failure(2)
-        v.set_command(hover, [0.0, 0.0])
-        v.step_sample()
-        log.update(v)
-    log.close()
+    open_loop_truth(tmp_path / "truth.csv", 3.0, 1.0, seed=3)
     truth = load_truth(tmp_path / "truth.csv")
     events = load_events(events_path(tmp_path / "truth.csv"))
     assert any(e["kind"] == "failure" and e["instance"] == 2 for e in events)

@@ -8,9 +8,8 @@ import pytest
 from mission.metrics import ModeSwitch, compute_metrics, load_events, load_truth
 from mission.report import format_summary, format_table, write_report
 from mission.scenario import scenario_from_dict
-from sim_vehicle.truth_log import TruthLog, events_path
-from sim_vehicle.vehicle import Vehicle
-from t3link.airframe import load_airframe
+from sim_vehicle.truth_log import events_path
+from conftest import open_loop_truth
 
 
 def png_is_not_blank(path) -> bool:
@@ -24,20 +23,7 @@ def png_is_not_blank(path) -> bool:
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
     d = tmp_path_factory.mktemp("run")
-    af = load_airframe("inverted")
-    v = Vehicle(af, seed=5, position=(0, 0, -1.5), airborne=True)
-    log = TruthLog(d / "truth.csv", rate=250)
-    hover = np.full(4, af.hover_thrust / af.F_max)
-    for k in range(int(2.5 * af.imu.rate_hz)):
-        if k == int(1.5 * af.imu.rate_hz):
-            v.inject_failure(2)
-        cmd = hover.copy()
-        if v.t > 1.52:
-            cmd[1] = 0.0  # a detector would have cut motor 2's command
-        v.set_command(cmd, [0.0, 0.0])
-        v.step_sample()
-        log.update(v)
-    log.close()
+    open_loop_truth(d / "truth.csv", 2.5, 1.5, seed=5, cut_command=True)
     sc = scenario_from_dict({"name": "synthetic", "airframe": "inverted", "duration": 2.5,
                              "description": "open-loop hover, motor 2 fails",
                              "initial": {"position": [0, 0, -1.5], "airborne": True},

@@ -8,10 +8,9 @@ import pytest
 import rerun.chunk as rc
 
 from mission.telemetry_rerun import ENTITY_PATHS, TIMELINE, RerunTelemetry, frames_from_truth, parse_rerun_mode
-from sim_vehicle.truth_log import TruthLog
-from sim_vehicle.vehicle import Vehicle
 from t3link.airframe import load_airframe
 from t3link.trajectory import Trajectory
+from conftest import open_loop_truth
 
 
 def rrd_entities(path) -> dict[str, set[str]]:
@@ -29,16 +28,7 @@ def rrd_entities(path) -> dict[str, set[str]]:
 def rrd(tmp_path_factory):
     d = tmp_path_factory.mktemp("rrd")
     af = load_airframe("inverted")
-    v = Vehicle(af, seed=2, position=(0, 0, -1.5), airborne=True)
-    log = TruthLog(d / "truth.csv", rate=250)
-    hover = np.full(4, af.hover_thrust / af.F_max)
-    for k in range(500):
-        if k == 250:
-            v.inject_failure(2)
-        v.set_command(hover, [0.0, 0.0])
-        v.step_sample()
-        log.update(v)
-    log.close()
+    open_loop_truth(d / "truth.csv", 1.0, 0.5, seed=2)
     from mission.metrics import load_truth
     truth = load_truth(d / "truth.csv")
     rt = RerunTelemetry(af, files=[d / "telemetry.rrd"], rate=50)
