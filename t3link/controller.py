@@ -84,6 +84,7 @@ class _Joint:
     phase: str = "hold"  # hold (α = 0, CoG column unused) | active (CoG column in use)
     target: float = 0.0  # rad, fail-safe α (the equilibrium of the configuration)
     alpha_d: float = 0.0  # rad, rate-limited request
+    kappa: float = 0.0  # TP share of a swing of this joint at its fail-safe α (reaction_ratio)
     bessel: BesselFilter | None = None
     servo: ServoController | None = None
 
@@ -97,7 +98,7 @@ class T3Controller:
         self.J = whole_vehicle_inertia(af)
         self.position = PositionController(af, config.gains)
         self.attitude = AttitudeController(self.J, config.gains)
-        kappa = (reaction_ratio(af, 0.0), reaction_ratio(af, 0.0))
+        kappa = (reaction_ratio(af, 0.0, axis=0), reaction_ratio(af, 0.0, axis=1))
         self.detector = FaultyMotorDetector(af, self.J, self.dt, config.detector, kappa)
         self.configuration: Configuration = configuration_for(())
         kp, ki, kd = config.servo_pid
@@ -108,9 +109,6 @@ class T3Controller:
         self._last_F = np.full(4, af.hover_thrust)
         self._tau_d = np.zeros(3)
         self._t_last: float | None = None
-        self.last_u = np.zeros(4)
-        self.last_alpha_d = np.zeros(2)
-        self.refused: str | None = None
         self._yaw_yielding = False  # the last allocation took the CoG as given (yaw yielded)
 
     # ------------------------------------------------------------ interface
@@ -144,7 +142,6 @@ class T3Controller:
         u_d = np.array([tau[0], tau[1], tau[2], F_T])
         alloc = self._allocate(u_d, F_T, state)
         F = alloc.thrust if F_T > 0 else np.zeros(4)
-        self.last_u = u_d
         servo = self._servo_torques(state, F, alloc.cog, dt)
         self._last_F = F
         return ActuatorCommand(thrust=F / af.F_max,
@@ -164,9 +161,8 @@ class T3Controller:
         axes = (np.array([1.0, 0.0, 0.0]), np.array([0.0, math.cos(ar), -math.sin(ar)]))
         for ji in active:
             j = self.joints[ji]
-            kappa = reaction_ratio(self.af, j.target)
-            euler -= kappa * (state.alpha[ji] - j.target) * axes[ji]
-            gyro -= kappa * state.alpha_rate[ji] * axes[ji]
+            euler -= j.kappa * (state.alpha[ji] - j.target) * axes[ji]
+            gyro -= j.kappa * state.alpha_rate[ji] * axes[ji]
         return replace(state, euler=euler, gyro=gyro)
 
     def _allocate(self, u_d: np.ndarray, F_T: float, state: VehicleState):
@@ -197,7 +193,6 @@ class T3Controller:
         try:
             config = configuration_for(faulty)
         except AllocationError as exc:
-            self.refused = str(exc)
             self._announce.append((t, f"T3: motors {sorted(faulty)} failed: {exc}"))
             self.status = ControllerStatus(self.status.mode, tuple(sorted(faulty)), t)
             return
@@ -210,6 +205,7 @@ class T3Controller:
             ji = JOINT_OF_COLUMN[col]
             j = self.joints[ji]
             j.target = a_fs[ji]
+            j.kappa = reaction_ratio(self.af, j.target, axis=ji)
             if j.phase == "hold":
                 j.phase = "active"
                 j.alpha_d = float(state.alpha[ji])
@@ -240,6 +236,5 @@ class T3Controller:
                 want = float(np.clip(alpha_block1[ji], j.target - margin, j.target + margin))
                 j.alpha_d += float(np.clip(want - j.alpha_d, -step, step))
                 alpha_d, ff = j.bessel(j.alpha_d, bessel_steps), -thrust_torque[ji]
-            self.last_alpha_d[ji] = alpha_d
             out[ji] = j.servo(alpha_d, state.alpha[ji], state.alpha_rate[ji], dt, 0.0, ff)
         return out

@@ -91,10 +91,6 @@ class PositionController:
         thrust = float(-(f @ R_T[:, 2]))  # the component the current attitude can deliver
         return np.array([roll, pitch, yaw]), max(thrust, 0.0)
 
-    def seed_hover(self, state: VehicleState) -> None:
-        for p in self.pid:
-            p.integral = 0.0
-
 
 class AttitudeController:
     """Desired attitude → torque demands τ_d (N m), per channel nominal or fail-safe."""

@@ -67,7 +67,7 @@ def alpha_for_cog(af: Airframe, d1: float, d2: float, limit: float | None = None
     return ar, ap
 
 
-def reaction_ratio(af: Airframe, alpha: float) -> float:
+def reaction_ratio(af: Airframe, alpha: float, axis: int = 0) -> float:
     """κ: how much of a relative-attitude change the TP takes when no external torque acts.
 
     Planar two-body model about one joint axis, CoG fixed, zero angular
@@ -76,10 +76,11 @@ def reaction_ratio(af: Airframe, alpha: float) -> float:
     μ = m_T m_F / (m_T + m_F). Then θ̇_T = κ·α̇ with κ = B / (A + B), and
     θ_w = θ_T − κ·α is the attitude of the vehicle as a whole, which internal
     (servo) torques cannot change. With Table II κ ≈ 0.96: the light TP takes
-    almost all of a servo swing, the heavy FP hardly moves.
+    almost all of a servo swing, the heavy FP hardly moves. ``axis`` 0 is the roll joint
+    (J_1 of both parts), 1 the pitch joint (J_2).
     """
     mu = af.m_T * af.m_F / (af.m_T + af.m_F)
     c = af.fp_sign * af.d_T * af.d_F * math.cos(alpha)
-    A = af.J_T[0] + mu * (af.d_T ** 2 + c)
-    B = af.J_F[0] + mu * (af.d_F ** 2 + c)
+    A = af.J_T[axis] + mu * (af.d_T ** 2 + c)
+    B = af.J_F[axis] + mu * (af.d_F ** 2 + c)
     return B / (A + B)
