@@ -15,6 +15,7 @@ Writes the table to stdout and to bench/FAILSAFE.md (dated, with the machine).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import sys
 import time
@@ -87,15 +88,27 @@ def main(argv=None) -> int:
     ap.add_argument("--airframe", default="inverted")
     ap.add_argument("--designs", default=",".join(DESIGNS))
     ap.add_argument("--dual", action="store_true", help="two adjacent motors, a few seconds apart")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a ControllerConfig field of every design (a trade-off study), "
+                         "e.g. --set yaw_torque_limit_fs=0.3; repeatable")
     ap.add_argument("--out", default=str(Path(__file__).with_name("FAILSAFE.md")))
     args = ap.parse_args(argv)
+    overrides = {}
+    for item in args.set:
+        field, _, value = item.partition("=")
+        if field not in {f.name for f in dataclasses.fields(ControllerConfig)} or not value:
+            ap.error(f"--set {item!r}: expected FIELD=VALUE with a ControllerConfig field")
+        overrides[field] = float(value)
+    for name in DESIGNS:
+        DESIGNS[name] = dataclasses.replace(DESIGNS[name], **overrides)
     af = load_airframe(args.airframe)
     rng = np.random.default_rng(args.seed)
     todo = cases(args.dual, args.runs_per_motor, rng)
     what = ("adjacent pairs 12, 23, 34, 41 ×", "second U(2, 4) s later") if args.dual else ("motors 1–4 ×", "")
     lines = [f"## {datetime.date.today().isoformat()} — {af.name}, {len(todo)} "
              f"{'dual failures' if args.dual else 'failures'} ({what[0]} {args.runs_per_motor}, "
-             f"t_f ~ U(2, 4) s{', ' + what[1] if what[1] else ''}, seed {args.seed})", "",
+             f"t_f ~ U(2, 4) s{', ' + what[1] if what[1] else ''}, seed {args.seed})"
+             + (f", overrides {' '.join(args.set)}" if args.set else ""), "",
              f"Machine: {describe()}. In-process runner, full plant, sensor noise on. "
              "Cells: median / worst over the surviving runs.", "", GOALS, "",
              "| design | survival | detection latency | peak deviation | altitude loss | recovery time | yaw hold | never settled | wall s |",
