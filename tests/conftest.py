@@ -160,3 +160,25 @@ def open_loop_truth(path: Path, seconds: float, fail_at: float, seed: int = 0, c
         log.update(v)
     log.close()
     return path
+
+
+def monitor_against_vehicle(monitor_args, timeout: float = 60.0):
+    """Run ``t3-mission monitor --connect udpin:127.0.0.1:PORT *monitor_args`` against a real
+    ``sim-vehicle`` whose ground-station stream goes to PORT; stop both on every path.
+    Returns (exit code, stdout, stderr) of the monitor."""
+    port = free_udp_port()
+    mon = subprocess.Popen([sys.executable, "-m", "mission", "monitor", "--connect",
+                            f"udpin:127.0.0.1:{port}", *monitor_args],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    veh = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--gcs", f"127.0.0.1:{port}",
+                            "--companion", f"127.0.0.1:{free_udp_port()}", "--quiet"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        out, err = mon.communicate(timeout=timeout)
+    finally:
+        for p in (veh, mon):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+                p.wait(timeout=10)
+    return mon.returncode, out, err

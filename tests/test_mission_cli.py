@@ -14,6 +14,7 @@ import time
 import pytest
 
 from mission.cli import build_parser, main
+from conftest import monitor_against_vehicle
 
 T3M = [sys.executable, "-m", "mission"]
 
@@ -132,23 +133,8 @@ def test_run_dir_that_cannot_be_made_is_one_line_exit_2(capsys):
 def test_monitor_status_line_without_companion_and_not_a_tty(tmp_path):
     """A vehicle alone: the status says the companion is not heard (no made-up 'mode
     nominal'); piped stdout gets newline-terminated lines, no carriage returns."""
-    from mission.runner import free_udp_port
-    port = free_udp_port()
-    mon = subprocess.Popen(T3M + ["monitor", "--connect", f"udpin:127.0.0.1:{port}", "--rerun",
-                                  f"save:{tmp_path / 'm.rrd'}", "--duration", "4"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           start_new_session=True)
-    veh = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--gcs", f"127.0.0.1:{port}",
-                            "--companion", f"127.0.0.1:{free_udp_port()}", "--quiet"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    try:
-        out, err = mon.communicate(timeout=60)
-    finally:
-        for p in (veh, mon):
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-                p.wait(timeout=10)
-    assert mon.returncode == 0, err
+    code, out, err = monitor_against_vehicle(["--rerun", f"save:{tmp_path / 'm.rrd'}", "--duration", "4"])
+    assert code == 0, err
     assert "\r" not in out
     status = [ln for ln in out.splitlines() if ln.startswith("t ")]
     assert len(status) >= 2, out

@@ -11,6 +11,7 @@ from mission.telemetry_rerun import ENTITY_PATHS, TIMELINE, RerunTelemetry, fram
 from t3link.airframe import load_airframe
 from t3link.trajectory import Trajectory
 from conftest import open_loop_truth
+from conftest import monitor_against_vehicle
 
 
 def rrd_entities(path) -> dict[str, set[str]]:
@@ -80,31 +81,10 @@ def test_parse_mode():
 def test_monitor_attaches_to_a_running_vehicle(tmp_path):
     """`t3-mission monitor` listens as a GCS; a real sim-vehicle (real time, on the ground)
     sends to it; the saved recording holds the vehicle pose."""
-    import os
-    import signal
-    import subprocess
-    import sys
-
-    from mission.runner import free_udp_port
-
-    port = free_udp_port()
     rrd = tmp_path / "live.rrd"
-    mon = subprocess.Popen([sys.executable, "-m", "mission", "monitor", "--connect",
-                            f"udpin:127.0.0.1:{port}", "--rerun", f"save:{rrd}", "--duration", "6",
-                            "--tlog", str(tmp_path / "m.tlog")],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           start_new_session=True)
-    veh = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--gcs", f"127.0.0.1:{port}",
-                            "--companion", f"127.0.0.1:{free_udp_port()}", "--quiet"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    try:
-        out, err = mon.communicate(timeout=60)
-    finally:
-        for p in (veh, mon):
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-                p.wait(timeout=10)
-    assert mon.returncode == 0, err
+    code, out, err = monitor_against_vehicle(["--rerun", f"save:{rrd}", "--duration", "6",
+                                              "--tlog", str(tmp_path / "m.tlog")])
+    assert code == 0, err
     assert "disarmed" in out  # its status line
     ents = rrd_entities(rrd)
     assert "/world/vehicle/tp" in ents and "/plots/position/z/track" in ents
